@@ -24,6 +24,9 @@ def pairs_within(pos_m: np.ndarray, range_m: float) -> tuple[np.ndarray, np.ndar
         i, j = np.nonzero(np.triu(close, k=1))
         return i, j
     pairs = cKDTree(pos_m).query_pairs(range_m, output_type="ndarray")
+    # query_pairs keeps distances <= range; apply the dense path's strict test so both agree exactly.
+    diff = pos_m[pairs[:, 0]] - pos_m[pairs[:, 1]]
+    pairs = pairs[np.einsum("ij,ij->i", diff, diff) < range_m * range_m]
     return pairs[:, 0], pairs[:, 1]
 
 
