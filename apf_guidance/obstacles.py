@@ -96,7 +96,7 @@ def cylinder_clearance(pos_m: np.ndarray, cylinders: Cylinders) -> tuple[np.ndar
     depth = np.minimum(depth_side, np.minimum(depth_top, depth_bottom))
     up = np.broadcast_to(np.array([0.0, 0.0, -1.0]), out_vec.shape)
     down = np.broadcast_to(np.array([0.0, 0.0, 1.0]), out_vec.shape)
-    side = np.concatenate([radial, np.zeros_like(z)[..., None]], axis=2)
+    side = np.concatenate([radial, np.zeros_like(r_h)[..., None]], axis=2)  # (N,M,3) for any M
     in_normal = np.where((depth == depth_top)[..., None], up,
                          np.where((depth == depth_bottom)[..., None], down, side))
 
