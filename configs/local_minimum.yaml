@@ -1,0 +1,40 @@
+# Paper scenario 1 (Fig. 4a/4b): parallel flight of nine UAVs; UAV5 (sysid 5, the middle one) is trapped
+# by the traditional APF and arrives with the improved one.
+#
+# Why this is a TRUE local minimum (spec, "Note on local minima"): a single obstacle exactly between a
+# UAV and its goal is only a saddle in 3D. Here UAV5's goal lies INSIDE the influence zone of an obstacle:
+# the sphere's surface is 1.0 m beyond the goal (clearance 1.0 m < rho0 = 2 m), off-axis by 0.4 m. With
+# the traditional APF (P = 1) the repulsion at the goal is K_rep (1/1 - 1/2)/1^2 = 60 N against zero
+# attraction, so the field has its minimum about 0.6 m short of the goal, outside the 0.3 m arrival
+# tolerance: UAV5 stops there for ever. The improved factor P -> 0 at the goal removes the repulsion there
+# and UAV5 arrives. The other eight UAVs fly in parallel to free goals, 4 m apart (> rho0, no interaction).
+#
+# Run: traditional -> UAV5 does not arrive; improved (default beta) -> 9/9 arrive, no collision.
+#   see docs/science.md for the commands (tests/configs/test_scenarios.py checks both).
+# Local NED, metres, z down: altitude 10 m is down = -10.
+name: local_minimum
+description: Parallel flight; UAV5's goal is 1 m from an obstacle's surface (inside rho0), a true trap for the traditional APF.
+run:
+  duration_s: 40
+  arrival_tolerance_m: 0.3
+vehicles:
+  count: 9
+  first_sysid: 1
+  center_ned_m: [0, 0, -10]
+  spacing_m: 4
+  columns: 9
+formations:
+  line:
+    shape: line
+    center_ned_m: [30, 0, -10]
+    spacing_m: 4
+    axis: east
+schedule:
+  - formation: line
+obstacles:
+  # UAV5's goal is [30, 0, -10]; the sphere centre is 2.0 m beyond it (north) and 0.4 m east, so the
+  # surface clearance at the goal is sqrt(2.0^2 + 0.4^2) - 1.0 = 1.04 m.
+  - {kind: sphere, center_ned_m: [32.0, 0.4, -10], radius_m: 1.0}
+geofence:
+  min_ned_m: [-10, -25, -30]
+  max_ned_m: [50, 25, 0]
