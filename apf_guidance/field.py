@@ -160,6 +160,15 @@ class FieldOutput:
         return self.repulsion_obstacles + self.repulsion_threats
 
 
+def _points(name: str, arr: np.ndarray) -> np.ndarray:
+    """``arr`` as (N,3) floats; a single (3,) vector is one row, an empty one no rows.
+    Any other shape is rejected, never silently reshaped."""
+    arr = np.asarray(arr, dtype=float)
+    if arr.size and (arr.ndim not in (1, 2) or arr.shape[-1] != 3):
+        raise ValueError(f"field input {name!r} must have shape (3,) or (N,3), got {arr.shape}")
+    return arr.reshape(-1, 3)
+
+
 def _require_finite(name: str, arr: np.ndarray) -> None:
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"field input {name!r} contains NaN or infinite values; refusing to compute a command")
@@ -174,20 +183,19 @@ def accelerations(pos_m: np.ndarray, vel_mps: np.ndarray, goal_m: np.ndarray, pa
     (spheres). others_m: see :func:`interaction_force`. Raises ValueError on NaN/inf inputs, so no
     command is ever computed from a broken state.
     """
-    pos_m = np.asarray(pos_m, dtype=float).reshape(-1, 3)
-    vel_mps = np.asarray(vel_mps, dtype=float).reshape(-1, 3)
-    goal_m = np.asarray(goal_m, dtype=float).reshape(-1, 3)
+    pos_m, vel_mps, goal_m = _points("pos_m", pos_m), _points("vel_mps", vel_mps), _points("goal_m", goal_m)
     if not (len(pos_m) == len(vel_mps) == len(goal_m)):
         raise ValueError("field inputs pos_m, vel_mps and goal_m must have the same number of rows")
     _require_finite("pos_m", pos_m)
     _require_finite("vel_mps", vel_mps)
     _require_finite("goal_m", goal_m)
     if others_m is not None:
-        others_m = np.asarray(others_m, dtype=float).reshape(-1, 3)
+        others_m = _points("others_m", others_m)
         _require_finite("others_m", others_m)
     obstacles = obstacles if obstacles is not None else ObstacleSet()
     threats = threats if threats is not None else Spheres()
     _require_finite("threats", threats.centres_m)
+    _require_finite("threat radii", threats.radii_m)  # a NaN radius made the command NaN
 
     f_att = attraction_force(pos_m, goal_m, params)
     rho_o, n_o = obstacles.clearance(pos_m)
