@@ -201,6 +201,8 @@ class ScenarioModel(_Model):
     @model_validator(mode="after")
     def _cross_checks(self) -> ScenarioModel:
         sysids = _vehicle_list(self.vehicles)[0]
+        if not sysids:
+            raise ValueError("vehicles: needs at least one vehicle")
         if len(set(sysids)) != len(sysids):
             raise ValueError("vehicles: sysids must be unique")
         if max(sysids) > 250:
@@ -384,6 +386,9 @@ def load_scenario(path: str | Path) -> Scenario:
         text = path.read_text(encoding="utf-8")
     except OSError as err:
         raise ScenarioError(f"{path}: cannot read the scenario file ({err.strerror})") from None
+    except UnicodeDecodeError as err:
+        raise ScenarioError(f"{path}: cannot read the scenario file (not UTF-8 text: {err.reason} "
+                            f"at byte {err.start})") from None
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as err:
