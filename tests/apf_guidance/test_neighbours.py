@@ -32,6 +32,11 @@ CLOUDS = {
     "lattice_jittered": lambda rng: _lattice(7, 2.0) + rng.normal(scale=1e-9, size=(343, 3)),
     "clustered": lambda rng: np.repeat(rng.uniform(0, 30, size=(30, 3)), 10, axis=0)
     + rng.normal(scale=0.5, size=(300, 3)),
+    # Clusters kilometres apart: a bounding box far too large for a cell grid (k-d tree territory).
+    "spread_clusters": lambda rng: np.repeat(rng.uniform(0, 3000, size=(30, 3)), 10, axis=0)
+    + rng.normal(scale=0.7, size=(300, 3)),
+    "spread_lattices": lambda rng: np.vstack([_lattice(4, 2.0) + off for off in
+                                              rng.uniform(0, 5000, size=(6, 3)).round()]),
 }
 
 
@@ -39,14 +44,14 @@ CLOUDS = {
 @pytest.mark.parametrize("r", [0.5, 2.0, 3.5])
 def test_tree_path_equals_dense_path(cloud, r, rng, monkeypatch):
     pos = CLOUDS[cloud](rng)
-    assert len(pos) > nb.DENSE_MAX_N  # the default takes the k-d tree path
+    assert len(pos) > nb.DENSE_MAX_N  # the default takes the large-cluster path
     tree = _as_set(*nb.pairs_within(pos, r))
     monkeypatch.setattr(nb, "DENSE_MAX_N", 10**9)
     dense = _as_set(*nb.pairs_within(pos, r))
     assert tree == dense == _brute(pos, r)
-    if not cloud.startswith("lattice") or r > 2.0:
+    if "lattice" not in cloud or r > 2.0:
         assert len(dense) > 0
-    if cloud == "lattice_at_range" and r == 2.0:
+    if cloud in ("lattice_at_range", "spread_lattices") and r == 2.0:
         assert not dense, "pairs exactly at the range are out of it on both paths"
 
 
