@@ -1,0 +1,191 @@
+"""The paper's figures from arrays: 3D trajectories and distance-over-time plots (matplotlib, Agg).
+
+Inputs are NED metres (z down), as logged; plots are drawn in a right-handed east / north / altitude
+frame (altitude = -down) so "up" is up. Nothing here reads files or runs the simulation: callers pass
+arrays (from a roll-out or :func:`apf_guidance.logging_mcap.read_run`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+
+from .metrics import nearest_neighbour_distance  # noqa: E402
+from .obstacles import ObstacleSet  # noqa: E402
+
+_MAX_SAMPLES = 1500  # time samples drawn per line (longer runs are strided; distances keep their minima)
+
+
+def _enu(pos_ned_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """East, north, altitude of NED points (...,3)."""
+    return pos_ned_m[..., 1], pos_ned_m[..., 0], -pos_ned_m[..., 2]
+
+
+def _stride(k: int) -> int:
+    return max(1, int(np.ceil(k / _MAX_SAMPLES)))
+
+
+def uav_obstacle_clearance(pos_ned_m: np.ndarray, obstacles: ObstacleSet | None) -> np.ndarray:
+    """(K,N) clearance from each UAV centre to the nearest static obstacle surface (inf: none)."""
+    k, n, _ = pos_ned_m.shape
+    if obstacles is None or not len(obstacles):
+        return np.full((k, n), np.inf)
+    flat = pos_ned_m.reshape(-1, 3)
+    ok = np.all(np.isfinite(flat), axis=1)
+    out = np.full(k * n, np.nan)
+    if ok.any():
+        out[ok] = obstacles.clearance(flat[ok])[0].min(axis=1)
+    return out.reshape(k, n)
+
+
+def uav_threat_clearance(pos_ned_m: np.ndarray, threats_ned_m: np.ndarray | None,
+                         threat_radii_m: np.ndarray | None) -> np.ndarray:
+    """(K,N) clearance from each UAV centre to the nearest moving threat's surface (inf: none)."""
+    k, n, _ = pos_ned_m.shape
+    if threats_ned_m is None or threats_ned_m.shape[1] == 0:
+        return np.full((k, n), np.inf)
+    d = np.linalg.norm(pos_ned_m[:, :, None, :] - threats_ned_m[:, None, :, :], axis=3)
+    return (d - np.asarray(threat_radii_m)[None, None, :]).min(axis=2)
+
+
+def uav_uav_distance(pos_ned_m: np.ndarray) -> np.ndarray:
+    """(K,N) distance from each UAV to its nearest neighbour (inf for a lone UAV)."""
+    return nearest_neighbour_distance(pos_ned_m)
+
+
+def _sphere_mesh(c: np.ndarray, r: float, res: int = 14) -> tuple[np.ndarray, ...]:
+    u, v = np.meshgrid(np.linspace(0, 2 * np.pi, res), np.linspace(0, np.pi, res // 2 + 1))
+    north = c[0] + r * np.cos(u) * np.sin(v)
+    east = c[1] + r * np.sin(u) * np.sin(v)
+    alt = -c[2] + r * np.cos(v)
+    return east, north, alt
+
+
+def _cylinder_mesh(ne: np.ndarray, r: float, top_down: float, bottom_down: float,
+                   res: int = 20) -> tuple[np.ndarray, ...]:
+    u, h = np.meshgrid(np.linspace(0, 2 * np.pi, res), np.array([-bottom_down, -top_down]))
+    return ne[1] + r * np.sin(u), ne[0] + r * np.cos(u), h
+
+
+def trajectories_3d(pos_ned_m: np.ndarray, obstacles: ObstacleSet | None = None,
+                    threats_ned_m: np.ndarray | None = None, sysids: Sequence[int] | None = None,
+                    goals_ned_m: np.ndarray | None = None, title: str = "UAV trajectories") -> Figure:
+    """3D trajectories (paper Fig. 5/8/12/16): UAV paths (K,N,3), start dots, final-goal crosses,
+    obstacles as grey spheres / cylinders, threat paths (K,M,3) as red dashed lines. NED in, ENU drawn."""
+    fig = plt.figure(figsize=(8, 6.5))
+    ax = fig.add_subplot(projection="3d")
+    k, n, _ = pos_ned_m.shape
+    s = _stride(k)
+    cmap = plt.get_cmap("viridis" if n > 10 else "tab10")
+    for i in range(n):
+        e, nn, a = _enu(pos_ned_m[::s, i])
+        colour = cmap(i / max(n - 1, 1)) if n > 10 else cmap(i % 10)
+        label = f"UAV {sysids[i]}" if sysids is not None and n <= 10 else None
+        ax.plot(e, nn, a, lw=0.9, color=colour, label=label)
+        first = np.flatnonzero(np.all(np.isfinite(pos_ned_m[:, i]), axis=1))
+        if len(first):
+            e0, n0, a0 = _enu(pos_ned_m[first[0], i])
+            ax.scatter([e0], [n0], [a0], color=colour, s=10)
+    if goals_ned_m is not None:
+        e, nn, a = _enu(np.asarray(goals_ned_m).reshape(-1, 3))
+        ax.scatter(e, nn, a, marker="x", color="green", s=18, label="goal")
+    if obstacles is not None:
+        for c, r in zip(obstacles.spheres.centres_m, obstacles.spheres.radii_m, strict=True):
+            ax.plot_surface(*_sphere_mesh(c, r), color="grey", alpha=0.45, linewidth=0)
+        cy = obstacles.cylinders
+        for ne, r, top, bot in zip(cy.axes_ne_m, cy.radii_m, cy.tops_down_m, cy.bottoms_down_m, strict=True):
+            ax.plot_surface(*_cylinder_mesh(ne, r, top, bot), color="dimgrey", alpha=0.45, linewidth=0)
+    if threats_ned_m is not None:
+        for j in range(threats_ned_m.shape[1]):
+            e, nn, a = _enu(threats_ned_m[::s, j])
+            ax.plot(e, nn, a, "r--", lw=1.4, label="threat" if j == 0 else None)
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    ax.set_zlabel("altitude (m)")
+    ax.set_title(title)
+    handles, _labels = ax.get_legend_handles_labels()
+    if handles:
+        ax.legend(loc="upper left", fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+def distance_over_time(t_s: np.ndarray, distance_m: np.ndarray, *, rho0_m: float | None, collision_m: float,
+                       ylabel: str, title: str, sysids: Sequence[int] | None = None) -> Figure:
+    """Distance (K,N) per UAV over time with the safety line rho0 and the collision line
+    (paper Fig. 6/7/9/10/11/13/14/15/17/18). Infinite distances (no obstacle, lone UAV) are not drawn."""
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    d = np.asarray(distance_m, float).reshape(len(t_s), -1)
+    n = d.shape[1]
+    # Strided lines would hide the closest approach, so draw the per-block minimum.
+    s = _stride(len(t_s))
+    if s > 1:
+        blocks = -(-len(t_s) // s)
+        padded = np.full((blocks * s, n), np.inf)
+        padded[:len(t_s)] = np.where(np.isnan(d), np.inf, d)
+        d_plot, t_plot = padded.reshape(blocks, s, n).min(axis=1), t_s[::s]
+    else:
+        d_plot, t_plot = d, t_s
+    d_plot = np.where(np.isfinite(d_plot), d_plot, np.nan)
+    cmap = plt.get_cmap("viridis" if n > 10 else "tab10")
+    for i in range(n):
+        colour = cmap(i / max(n - 1, 1)) if n > 10 else cmap(i % 10)
+        label = f"UAV {sysids[i]}" if sysids is not None and n <= 10 else None
+        ax.plot(t_plot, d_plot[:, i], lw=0.9, color=colour, label=label)
+    if rho0_m is not None:
+        ax.axhline(rho0_m, color="orange", ls="--", lw=1.2, label=f"safety rho0 = {rho0_m:g} m")
+    ax.axhline(collision_m, color="red", ls="-", lw=1.2, label=f"collision = {collision_m:g} m")
+    finite = d_plot[np.isfinite(d_plot)]
+    if finite.size:
+        ax.set_ylim(0.0, max(float(finite.max()), rho0_m or 0.0, collision_m) * 1.15)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper right", fontsize=7, ncol=2)
+    fig.tight_layout()
+    return fig
+
+
+def save_run_figures(out_dir: str | Path, t_s: np.ndarray, pos_ned_m: np.ndarray, *,
+                     obstacles: ObstacleSet | None, threats_ned_m: np.ndarray | None,
+                     threat_radii_m: np.ndarray | None, rho0_m: float, body_size_m: float,
+                     sysids: Sequence[int] | None = None, goals_ned_m: np.ndarray | None = None,
+                     name: str = "run", dpi: int = 110) -> list[Path]:
+    """Write the run's figures as PNGs into ``out_dir`` and return their paths.
+
+    Always the 3D trajectories and the UAV-UAV nearest-neighbour distance (collision line: the body
+    size c); the UAV-obstacle and UAV-threat clearances (collision line c/2) when there are any.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    figs: list[tuple[str, Figure]] = [
+        ("trajectories_3d", trajectories_3d(pos_ned_m, obstacles, threats_ned_m, sysids, goals_ned_m,
+                                            title=f"{name}: trajectories"))]
+    if len(pos_ned_m[0]) > 1:
+        figs.append(("uav_uav_distance", distance_over_time(
+            t_s, uav_uav_distance(pos_ned_m), rho0_m=rho0_m, collision_m=body_size_m,
+            ylabel="nearest UAV distance (m)", title=f"{name}: UAV-UAV distance", sysids=sysids)))
+    if obstacles is not None and len(obstacles):
+        figs.append(("uav_obstacle_clearance", distance_over_time(
+            t_s, uav_obstacle_clearance(pos_ned_m, obstacles), rho0_m=rho0_m, collision_m=body_size_m / 2,
+            ylabel="clearance to nearest obstacle (m)", title=f"{name}: UAV-obstacle clearance", sysids=sysids)))
+    if threats_ned_m is not None and threats_ned_m.shape[1]:
+        figs.append(("uav_threat_clearance", distance_over_time(
+            t_s, uav_threat_clearance(pos_ned_m, threats_ned_m, threat_radii_m), rho0_m=rho0_m,
+            collision_m=body_size_m / 2, ylabel="clearance to nearest threat (m)",
+            title=f"{name}: UAV-threat clearance", sysids=sysids)))
+    paths = []
+    for stem, fig in figs:
+        p = out / f"{stem}.png"
+        fig.savefig(p, dpi=dpi)
+        plt.close(fig)
+        paths.append(p)
+    return paths
