@@ -16,7 +16,7 @@ import numpy as np
 
 from .limits import limit_acceleration
 from .neighbours import cross_pairs_within, pairs_within
-from .obstacles import ObstacleSet, Spheres, sphere_clearance
+from .obstacles import ObstacleSet, Spheres, sphere_clearance, sphere_rows_near
 from .params import ApfParams
 
 # ---------------------------------------------------------------------------------------------- factors
@@ -169,6 +169,17 @@ def _points(name: str, arr: np.ndarray) -> np.ndarray:
     return arr.reshape(-1, 3)
 
 
+def _repulsion_rows(pos_m: np.ndarray, goal_m: np.ndarray, rows: np.ndarray, clearance, params: ApfParams,
+                    apply_factor: bool = True) -> np.ndarray:
+    """:func:`repulsion_force` evaluated only on ``rows`` (those that may be within rho0 of a surface);
+    every other row is exactly zero, as it would be in the dense evaluation (the force is row-wise)."""
+    out = np.zeros_like(pos_m)
+    if len(rows):
+        rho, normal = clearance(pos_m[rows])
+        out[rows] = repulsion_force(pos_m[rows], goal_m[rows], rho, normal, params, apply_factor)
+    return out
+
+
 def _require_finite(name: str, arr: np.ndarray) -> None:
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"field input {name!r} contains NaN or infinite values; refusing to compute a command")
@@ -198,11 +209,12 @@ def accelerations(pos_m: np.ndarray, vel_mps: np.ndarray, goal_m: np.ndarray, pa
     _require_finite("threat radii", threats.radii_m)  # a NaN radius made the command NaN
 
     f_att = attraction_force(pos_m, goal_m, params)
-    rho_o, n_o = obstacles.clearance(pos_m)
-    f_obs = repulsion_force(pos_m, goal_m, rho_o, n_o, params)
+    # Repulsion is zero beyond rho0: evaluate it only on the rows a cheap filter finds near a surface.
+    f_obs = _repulsion_rows(pos_m, goal_m, obstacles.rows_near(pos_m, params.rho0_m), obstacles.clearance, params)
     if len(threats):
-        rho_t, n_t = sphere_clearance(pos_m, threats)
-        f_thr = repulsion_force(pos_m, goal_m, rho_t, n_t, params, apply_factor=params.goal_factor_on_threats)
+        f_thr = _repulsion_rows(pos_m, goal_m, sphere_rows_near(pos_m, threats, params.rho0_m),
+                                lambda p: sphere_clearance(p, threats), params,
+                                apply_factor=params.goal_factor_on_threats)
     else:
         f_thr = np.zeros_like(pos_m)
     f_int = interaction_force(pos_m, params, others_m)

@@ -14,6 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial.distance import cdist
 
 
 def _zeros(*shape: int) -> np.ndarray:
@@ -71,6 +72,28 @@ def sphere_clearance(pos_m: np.ndarray, spheres: Spheres) -> tuple[np.ndarray, n
     return dist - spheres.radii_m[None, :], normal
 
 
+def sphere_rows_near(pos_m: np.ndarray, spheres: Spheres, reach_m: float) -> np.ndarray:
+    """Rows of ``pos_m`` (N,3) whose clearance to some sphere may be <= ``reach_m`` (conservative)."""
+    if not len(spheres) or not len(pos_m):
+        return np.zeros(0, dtype=np.intp)
+    reach = reach_m * (1.0 + 1e-9) + 1e-9
+    d2 = cdist(pos_m, spheres.centres_m, "sqeuclidean")
+    return np.flatnonzero(np.any(d2 <= (spheres.radii_m + reach) ** 2, axis=1))
+
+
+def cylinder_rows_near(pos_m: np.ndarray, cylinders: Cylinders, reach_m: float) -> np.ndarray:
+    """Rows of ``pos_m`` (N,3) whose clearance to some cylinder may be <= ``reach_m`` (conservative:
+    the clearance is at least the horizontal and at least the vertical distance to the solid)."""
+    if not len(cylinders) or not len(pos_m):
+        return np.zeros(0, dtype=np.intp)
+    reach = reach_m * (1.0 + 1e-9) + 1e-9
+    d2 = cdist(pos_m[:, :2], cylinders.axes_ne_m, "sqeuclidean")
+    z = pos_m[:, 2:3]
+    near = ((d2 <= (cylinders.radii_m + reach) ** 2) & (z >= cylinders.tops_down_m - reach)
+            & (z <= cylinders.bottoms_down_m + reach))
+    return np.flatnonzero(np.any(near, axis=1))
+
+
 def cylinder_clearance(pos_m: np.ndarray, cylinders: Cylinders) -> tuple[np.ndarray, np.ndarray]:
     """Clearance (N,M) from each point to each vertical cylinder, and the outward normal (N,M,3).
 
@@ -117,6 +140,15 @@ class ObstacleSet:
 
     def __len__(self) -> int:
         return len(self.spheres) + len(self.cylinders)
+
+    def rows_near(self, pos_m: np.ndarray, reach_m: float) -> np.ndarray:
+        """Indices of the rows of ``pos_m`` that may be within ``reach_m`` of any obstacle's surface.
+
+        A cheap conservative filter (never misses a row whose clearance is <= ``reach_m``; may include a few
+        more): the field computes clearances and normals only for these rows.
+        """
+        return np.union1d(sphere_rows_near(pos_m, self.spheres, reach_m),
+                          cylinder_rows_near(pos_m, self.cylinders, reach_m))
 
     def clearance(self, pos_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Clearance (N,M) and outward normal (N,M,3) for all obstacles, spheres first."""
