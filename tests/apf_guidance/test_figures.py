@@ -1,0 +1,81 @@
+"""The figure functions render real PNGs from arrays, and their distance helpers are right."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from apf_guidance import figures
+from apf_guidance.obstacles import Cylinders, ObstacleSet, Spheres
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture
+def tiny_run():
+    t = np.arange(0, 201) * 0.05
+    k = len(t)
+    pos = np.zeros((k, 3, 3))
+    for i in range(3):
+        pos[:, i, 0] = t                 # north
+        pos[:, i, 1] = 3.0 * i - 3.0     # east
+        pos[:, i, 2] = -10.0             # altitude 10 m
+    threats = np.stack([np.stack([5.0 + 0 * t, 10.0 - 2 * t, -10.0 + 0 * t], axis=1)], axis=1)
+    obstacles = ObstacleSet(Spheres(np.array([[5.0, 0.0, -10.0]]), np.array([1.0])),
+                            Cylinders(np.array([[8.0, 4.0]]), np.array([1.0]), np.array([-20.0]), np.array([0.0])))
+    return t, pos, threats, obstacles
+
+
+def test_distance_helpers(tiny_run):
+    t, pos, threats, obstacles = tiny_run
+    nn = figures.uav_uav_distance(pos)
+    np.testing.assert_allclose(nn, 3.0)
+    clear = figures.uav_obstacle_clearance(pos, obstacles)
+    # The middle UAV (east 0) flies through the sphere's centre: clearance -1 m there (inside, not
+    # floored), 4 m at the start (5 m to the centre minus the 1 m radius).
+    assert clear[:, 1].min() == pytest.approx(-1.0)
+    assert clear[0, 1] == pytest.approx(4.0)
+    thr = figures.uav_threat_clearance(pos, threats, np.array([0.5]))
+    assert thr.shape == (len(t), 3) and thr.min() >= -0.5
+    assert np.isinf(figures.uav_obstacle_clearance(pos, None)).all()
+    assert np.isinf(figures.uav_threat_clearance(pos, None, None)).all()
+
+
+def test_save_run_figures_writes_nonempty_pngs(tmp_path, tiny_run):
+    t, pos, threats, obstacles = tiny_run
+    paths = figures.save_run_figures(tmp_path / "figs", t, pos, obstacles=obstacles, threats_ned_m=threats,
+                                     threat_radii_m=np.array([0.5]), rho0_m=2.0, body_size_m=0.5,
+                                     sysids=(1, 2, 3), goals_ned_m=pos[-1], name="tiny")
+    assert [p.name for p in paths] == ["trajectories_3d.png", "uav_uav_distance.png",
+                                       "uav_obstacle_clearance.png", "uav_threat_clearance.png"]
+    for p in paths:
+        data = p.read_bytes()
+        assert data[:8] == PNG_MAGIC and len(data) > 10_000
+
+
+def test_lone_uav_without_obstacles_gets_only_the_trajectory(tmp_path):
+    t = np.arange(10) * 0.1
+    pos = np.zeros((10, 1, 3))
+    pos[:, 0, 0] = t
+    paths = figures.save_run_figures(tmp_path, t, pos, obstacles=None, threats_ned_m=None, threat_radii_m=None,
+                                     rho0_m=2.0, body_size_m=0.5)
+    assert [p.name for p in paths] == ["trajectories_3d.png"]
+
+
+def test_3d_plot_draws_altitude_up(tiny_run):
+    _t, pos, threats, obstacles = tiny_run
+    fig = figures.trajectories_3d(pos, obstacles, threats, sysids=(1, 2, 3))
+    ax = fig.axes[0]
+    line = ax.get_lines()[0]
+    _x, _y, z = line.get_data_3d()
+    np.testing.assert_allclose(z, 10.0)   # down -10 drawn as altitude +10
+    assert ax.get_zlabel() == "altitude (m)"
+
+
+def test_long_distance_series_keep_their_minimum():
+    t = np.arange(20_001) * 0.01
+    d = np.full((len(t), 1), 5.0)
+    d[12_345, 0] = 0.2                     # a single-sample close approach
+    fig = figures.distance_over_time(t, d, rho0_m=2.0, collision_m=0.5, ylabel="d", title="x")
+    y = fig.axes[0].get_lines()[0].get_ydata()
+    assert len(y) <= 1500 and np.min(y) == pytest.approx(0.2)
