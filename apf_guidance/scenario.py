@@ -349,13 +349,26 @@ def from_model(m: ScenarioModel, source: str = "<memory>") -> Scenario:
     )
 
 
-def _format_errors(source: str, err: ValidationError) -> str:
+# ``vehicles`` is a union (a list or a grid mapping): pydantic reports every branch under a label that is
+# not a key. Keep only the branch of the input's type and drop the label, so the path is the file's own.
+_VEHICLE_BRANCHES = {"list[VehicleModel]": list, "VehicleGridModel": dict}
+
+
+def _format_errors(source: str, err: ValidationError, data: Any = None) -> str:
     lines = []
+    vehicles = data.get("vehicles") if isinstance(data, dict) else None
     for e in err.errors():
-        loc = ".".join(str(p) for p in e["loc"]) or "(top level)"
+        parts = list(e["loc"])
+        if len(parts) >= 2 and parts[0] == "vehicles" and parts[1] in _VEHICLE_BRANCHES:
+            if isinstance(vehicles, list | dict) and not isinstance(vehicles, _VEHICLE_BRANCHES[parts[1]]):
+                continue
+            del parts[1]
+        loc = ".".join(str(p) for p in parts) or "(top level)"
         msg = e["msg"].removeprefix("Value error, ")
         if e["type"] == "extra_forbidden":
             msg = "unknown key (check its spelling against the README's config reference)"
+        elif e["type"] == "missing" and parts and isinstance(parts[-1], int):
+            msg = f"too few values: item {parts[-1]} is missing (e.g. [north, east, down])"
         elif e["type"] == "missing":
             msg = "required key is missing"
         got = e.get("input")
@@ -372,7 +385,7 @@ def parse_scenario(data: Any, source: str = "<memory>") -> Scenario:
     try:
         model = ScenarioModel.model_validate(data)
     except ValidationError as err:
-        raise ScenarioError(_format_errors(source, err)) from None
+        raise ScenarioError(_format_errors(source, err, data)) from None
     try:
         return from_model(model, source)
     except ValueError as err:  # e.g. ApfParams rejecting a combination
