@@ -30,7 +30,7 @@ class ApfParams:
     a_max_mps2: float = 9.8            # |u| <= a_max (Eq. 18)
     k_att: float = 10.0                # attraction gain K_att (Eq. 3)
     k_rep: float = 120.0               # repulsion gain K_rep (Eq. 4)
-    beta: float = 0.05                 # pseudo-exponential factor (Eq. 11), chosen by the sweep
+    beta: float = 0.1                  # pseudo-exponential factor (Eq. 11): tools/sweep_beta.py, docs/science.md
     gaussian_radius_m: float = 3.0     # R of the Gaussian comparison factor (Eq. 10)
     k_u: float = 40.0                  # inter-UAV gain K_u (Eq. 6): saturates a_max below d = 1.6 m
     k_fri: float = 2.0 * math.sqrt(10.0)  # friction K_fri (Eq. 15): critical damping of K_att at psi=1
