@@ -363,8 +363,11 @@ def _format_errors(source: str, err: ValidationError, data: Any = None) -> str:
             if isinstance(vehicles, list | dict) and not isinstance(vehicles, _VEHICLE_BRANCHES[parts[1]]):
                 continue
             del parts[1]
-        loc = ".".join(str(p) for p in parts) or "(top level)"
         msg = e["msg"].removeprefix("Value error, ")
+        if not parts:  # a cross-check: its message starts with the key path itself
+            lines.append(f"{source}: {msg}")
+            continue
+        loc = ".".join(str(p) for p in parts)
         if e["type"] == "extra_forbidden":
             msg = "unknown key (check its spelling against the README's config reference)"
         elif e["type"] == "missing" and parts and isinstance(parts[-1], int):
