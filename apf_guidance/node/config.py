@@ -1,0 +1,73 @@
+"""The node's settings: the scenario's ``guidance:`` section (pydantic, extra keys forbidden) and the CLI.
+
+Every error names the file and the key, like the scenario loader::
+
+    configs/x.yaml: guidance.telemetry_timeout_s: Input should be greater than 0 (got -1)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from ..scenario import Scenario, ScenarioError
+
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Flavor = Literal["auto", "px4", "ardupilot"]
+
+
+class GuidanceSection(BaseModel):
+    """The ``guidance:`` section of a scenario file. All times are autopilot seconds unless noted."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    telemetry_timeout_s: Positive = 0.5       # own LOCAL_POSITION_NED older than this: stop commanding
+    neighbour_timeout_s: Positive = 2.0       # drop a neighbour (GLOBAL_POSITION_INT) older than this
+    threat_timeout_s: Positive = 3.0          # drop a threat (ADSB_VEHICLE) older than this
+    heartbeat_period_s: Positive = 1.0        # companion HEARTBEAT period (wall-clock seconds)
+    command_timeout_s: Positive = 1.0         # wait this long (wall) for a COMMAND_ACK before a retry
+    command_retries: Annotated[int, Field(ge=0, le=20)] = 4   # retries after the first attempt
+    offboard_warmup_s: Positive = 1.2         # PX4: stream setpoints this long before asking OFFBOARD
+    start_tolerance_m: Positive = 0.5         # "at the take-off point" for the mission start gate
+    start_timeout_s: NonNegative = 20.0       # start anyway this long after arriving at the take-off point
+    takeoff_reached_fraction: Annotated[float, Field(gt=0, le=1)] = 0.9  # ArduPilot: climb done at 90 %
+    geofence_margin_m: NonNegative = 0.5      # keep this far inside the geofence box
+    threat_radius_m: Positive = 0.5           # radius of an ADSB threat whose callsign is not in the config
+    extrapolate: bool = True                  # move neighbours/threats forward by velocity x age
+    setpoint_interval_request: bool = True    # ask the autopilot for LOCAL_POSITION_NED every T
+    log_every: Annotated[int, Field(ge=1)] = 1  # log every k-th tick (large single-process clusters)
+
+
+def load_guidance(scenario: Scenario) -> GuidanceSection:
+    """Validate ``scenario.guidance``; ScenarioError naming file and key on a problem."""
+    try:
+        return GuidanceSection.model_validate(scenario.guidance or {})
+    except ValidationError as err:
+        lines = []
+        for e in err.errors():
+            loc = ".".join(str(p) for p in e["loc"]) or "(section)"
+            msg = e["msg"].removeprefix("Value error, ")
+            if e["type"] == "extra_forbidden":
+                msg = f"unknown key; known keys are {sorted(GuidanceSection.model_fields)}"
+            got = e.get("input")
+            got_s = "" if e["type"] == "extra_forbidden" or isinstance(got, dict | list) else f" (got {got!r})"
+            lines.append(f"{scenario.source}: guidance.{loc}: {msg}{got_s}")
+        raise ScenarioError("\n".join(lines)) from None
+
+
+@dataclass(frozen=True)
+class NodeSettings:
+    """Per-node settings from the command line (one per sysid)."""
+
+    sysid: int
+    connect: str                   # pymavlink connection string, or "udpin:HOST:PORT" (the default)
+    baud: int = 57600
+    compid: int = 191              # MAV_COMP_ID_ONBOARD_COMPUTER
+    arm: bool = False              # may arm, change mode and take off
+    takeoff_alt_m: float | None = None  # None: the scenario's start altitude
+    flavor: Flavor = "auto"        # auto: from the autopilot field of the vehicle's HEARTBEAT
+    log_path: str | None = None
+    statustext: bool = True        # report events to the GCS with STATUSTEXT

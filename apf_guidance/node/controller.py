@@ -1,0 +1,86 @@
+"""The controller tick: world -> field (N = 1 plus neighbours) -> geofence -> acceleration setpoint. Pure.
+
+Geofence rule (the paper's rectangular task area with altitude limits, shrunk by a margin): on each axis
+the velocity towards a face after this tick, ``v'``, may be at most the speed from which the vehicle can
+still stop before the face at ``a_max``, ``v'^2 / (2 a_max) + v' T <= d`` (d: distance to the face). A
+component that would exceed it is reduced (down to braking at ``a_max``), so the node never accelerates
+a vehicle out of the box; outside the box only accelerations back towards it are allowed. The other
+components are scaled so that ``|a| <= a_max`` still holds, and the velocity limit is kept.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..field import FieldOutput, accelerations
+from ..obstacles import ObstacleSet, Spheres
+from ..params import ApfParams
+from ..scenario import Geofence
+
+# type_mask: ignore position (1|2|4), velocity (8|16|32), yaw (1024) and yaw rate (2048): acceleration only.
+ACCEL_ONLY_TYPE_MASK = 0x0C3F  # 3135
+MAV_FRAME_LOCAL_NED = 1
+
+
+def _max_speed_towards(d_m: float, a_max: float, dt: float) -> float:
+    """Largest v >= 0 with v^2/(2 a) + v T <= d (0 if d <= 0)."""
+    if d_m <= 0.0:
+        return 0.0
+    return a_max * (-dt + math.sqrt(dt * dt + 2.0 * d_m / a_max))
+
+
+def geofence_limit(pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray, accel_ned_mps2: np.ndarray,
+                   fence: Geofence, margin_m: float, dt_s: float, a_max_mps2: float) -> tuple[np.ndarray, bool]:
+    """The acceleration (3,) with the geofence rule applied, and whether it changed anything."""
+    a = np.array(accel_ned_mps2, dtype=float)
+    lo = fence.min_ned_m + margin_m
+    hi = fence.max_ned_m - margin_m
+    constrained = np.zeros(3, dtype=bool)
+    for k in range(3):
+        v = float(vel_ned_mps[k])
+        # towards the upper face (+k): next velocity at most vmax_up; towards the lower face: at least -vmax_lo
+        vmax_up = _max_speed_towards(float(hi[k] - pos_ned_m[k]), a_max_mps2, dt_s)
+        vmax_lo = _max_speed_towards(float(pos_ned_m[k] - lo[k]), a_max_mps2, dt_s)
+        if hi[k] < lo[k]:                     # margin larger than the box: stop on this axis
+            vmax_up = vmax_lo = 0.0
+        v_next = v + a[k] * dt_s
+        if v_next > vmax_up and a[k] > (vmax_up - v) / dt_s - 1e-12:
+            a[k] = max(-a_max_mps2, min(a[k], (vmax_up - v) / dt_s))
+            constrained[k] = True
+        elif v_next < -vmax_lo and a[k] < (-vmax_lo - v) / dt_s + 1e-12:
+            a[k] = min(a_max_mps2, max(a[k], (-vmax_lo - v) / dt_s))
+            constrained[k] = True
+    if not constrained.any():
+        return a, False
+    free = ~constrained
+    used = float(np.sum(a[constrained] ** 2))
+    room = max(0.0, a_max_mps2 * a_max_mps2 - used)
+    free_norm = float(np.sqrt(np.sum(a[free] ** 2)))
+    if free_norm > math.sqrt(room):
+        a[free] *= math.sqrt(room) / free_norm
+    return a, True
+
+
+@dataclass(frozen=True)
+class TickOutput:
+    """One tick: the field's components (N = 1 rows) and the acceleration sent (3,), swarm-frame NED."""
+
+    field: FieldOutput
+    accel_ned_mps2: np.ndarray
+    geofence_active: bool
+
+
+def tick(pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray, goal_ned_m: np.ndarray, params: ApfParams,
+         obstacles: ObstacleSet, threats: Spheres, others_ned_m: np.ndarray, fence: Geofence | None,
+         margin_m: float) -> TickOutput:
+    """The commanded acceleration for one vehicle; ValueError on non-finite inputs (from the field)."""
+    out = accelerations(pos_ned_m.reshape(1, 3), vel_ned_mps.reshape(1, 3), goal_ned_m.reshape(1, 3), params,
+                        obstacles, threats, others_ned_m)
+    a = out.accel_mps2[0]
+    clipped = False
+    if fence is not None:
+        a, clipped = geofence_limit(pos_ned_m, vel_ned_mps, a, fence, margin_m, params.dt_s, params.a_max_mps2)
+    return TickOutput(out, a, clipped)

@@ -1,0 +1,225 @@
+"""The MAVLink transport: receive, decode, send (MAVLink 2, ardupilotmega dialect, a superset of common).
+
+Two implementations behind one small interface, chosen by :func:`open_link` (tests inject fakes):
+
+* :class:`UdpServerLink` -- an asyncio datagram socket bound to ``host:port`` (``--udp PORT``). The
+  vehicle sends to it from its own socket; replies go back to the address the *own autopilot*
+  (sysid S, component 1) last sent from, so a ground station sending a command to the same port never
+  steals the link. Replies to a command go to the address it came from.
+* :class:`MavutilLink` -- any pymavlink connection string (serial with ``baud``, ``tcp:``, ``udpin:``,
+  ``udpout:``); a reader thread hands messages to the event loop.
+
+Malformed input (bad CRC, unknown id, truncated frames) becomes pymavlink's BAD_DATA and is counted.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
+
+OnMessage = Callable[[Any, float, Any], None]   # (message, wall_s at arrival, source address or None)
+AUTOPILOT_COMPID = 1
+
+
+@dataclass
+class LinkStats:
+    rx_datagrams: int = 0
+    rx_bytes: int = 0
+    rx_messages: int = 0
+    rx_bad: int = 0
+    rx_lost: int = 0            # sequence gaps on the own autopilot's stream
+    tx_messages: int = 0
+    tx_bytes: int = 0
+    tx_no_peer: int = 0         # nothing sent: the vehicle's address is not known yet
+    tx_errors: int = 0
+    _last_seq: int | None = field(default=None, repr=False)
+
+    def as_dict(self) -> dict[str, int]:
+        return {k: v for k, v in self.__dict__.items() if not k.startswith("_")}
+
+    def note_seq(self, seq: int) -> None:
+        if self._last_seq is not None:
+            gap = (seq - self._last_seq - 1) & 0xFF
+            if gap < 128:
+                self.rx_lost += gap
+        self._last_seq = seq
+
+
+def make_mav(sysid: int, compid: int) -> mavlink.MAVLink:
+    mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+    mav.robust_parsing = True
+    return mav
+
+
+class Link:
+    """Interface: ``start(on_message)``, ``send(msg)``, ``send_to(msg, addr)``, ``close()``, ``mav``, ``stats``."""
+
+    def __init__(self, sysid: int, compid: int) -> None:
+        self.sysid = sysid
+        self.mav = make_mav(sysid, compid)
+        self.stats = LinkStats()
+
+    async def start(self, on_message: OnMessage) -> None:
+        raise NotImplementedError
+
+    def send(self, msg: Any) -> None:
+        raise NotImplementedError
+
+    def send_to(self, msg: Any, addr: Any) -> None:
+        self.send(msg)
+
+    def close(self) -> None:
+        pass
+
+
+class _Proto(asyncio.DatagramProtocol):
+    def __init__(self, link: UdpServerLink) -> None:
+        self.link = link
+
+    def datagram_received(self, data: bytes, addr: Any) -> None:
+        self.link._on_datagram(data, addr)
+
+    def error_received(self, exc: Exception) -> None:   # e.g. ICMP port unreachable
+        self.link.stats.tx_errors += 1
+
+
+class UdpServerLink(Link):
+    """Listen on ``host:port``; talk back to the own autopilot's address."""
+
+    def __init__(self, sysid: int, compid: int, host: str, port: int) -> None:
+        super().__init__(sysid, compid)
+        self.host, self.port = host, port
+        self.peer: Any = None
+        self._parser = make_mav(sysid, compid)
+        self._transport: asyncio.DatagramTransport | None = None
+        self._on_message: OnMessage | None = None
+
+    async def start(self, on_message: OnMessage) -> None:
+        self._on_message = on_message
+        loop = asyncio.get_running_loop()
+        self._transport, _ = await loop.create_datagram_endpoint(lambda: _Proto(self), local_addr=(self.host, self.port))
+
+    def _on_datagram(self, data: bytes, addr: Any) -> None:
+        wall = time.perf_counter()
+        st = self.stats
+        st.rx_datagrams += 1
+        st.rx_bytes += len(data)
+        try:
+            msgs = self._parser.parse_buffer(data)
+        except Exception:               # robust parsing should not raise; never let it kill the loop
+            st.rx_bad += 1
+            self._parser = make_mav(self.sysid, self.mav.srcComponent)
+            return
+        if not msgs:
+            return
+        cb = self._on_message
+        for msg in msgs:
+            if msg.get_msgId() < 0:      # BAD_DATA / UNKNOWN
+                st.rx_bad += 1
+                continue
+            st.rx_messages += 1
+            if msg.get_srcSystem() == self.sysid and msg.get_srcComponent() == AUTOPILOT_COMPID:
+                self.peer = addr
+                st.note_seq(msg.get_seq())
+            cb(msg, wall, addr)
+
+    def send(self, msg: Any) -> None:
+        self.send_to(msg, self.peer)
+
+    def send_to(self, msg: Any, addr: Any) -> None:
+        if addr is None or self._transport is None:
+            self.stats.tx_no_peer += 1
+            return
+        buf = msg.pack(self.mav)
+        try:
+            self._transport.sendto(buf, addr)
+        except OSError:
+            self.stats.tx_errors += 1
+            return
+        self.stats.tx_messages += 1
+        self.stats.tx_bytes += len(buf)
+
+    def close(self) -> None:
+        if self._transport is not None:
+            self._transport.close()
+            self._transport = None
+
+
+class MavutilLink(Link):
+    """Any pymavlink connection string; a daemon thread reads, the event loop handles."""
+
+    def __init__(self, sysid: int, compid: int, url: str, baud: int = 57600) -> None:
+        super().__init__(sysid, compid)
+        self.url, self.baud = url, baud
+        self._conn: Any = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    async def start(self, on_message: OnMessage) -> None:
+        from pymavlink import mavutil
+
+        loop = asyncio.get_running_loop()
+        self._conn = await loop.run_in_executor(None, lambda: mavutil.mavlink_connection(
+            self.url, baud=self.baud, source_system=self.sysid, source_component=self.mav.srcComponent,
+            dialect="ardupilotmega", autoreconnect=True, robust_parsing=True))
+        self._conn.mav.robust_parsing = True
+
+        def reader() -> None:
+            while not self._stop.is_set():
+                try:
+                    msg = self._conn.recv_match(blocking=True, timeout=0.2)
+                except Exception:
+                    self.stats.rx_bad += 1
+                    continue
+                if msg is None:
+                    continue
+                wall = time.perf_counter()
+                if msg.get_msgId() < 0:
+                    self.stats.rx_bad += 1
+                    continue
+                self.stats.rx_messages += 1
+                if msg.get_srcSystem() == self.sysid and msg.get_srcComponent() == AUTOPILOT_COMPID:
+                    self.stats.note_seq(msg.get_seq())
+                loop.call_soon_threadsafe(on_message, msg, wall, None)
+
+        self._thread = threading.Thread(target=reader, name=f"mavlink-{self.sysid}", daemon=True)
+        self._thread.start()
+
+    def send(self, msg: Any) -> None:
+        if self._conn is None:
+            self.stats.tx_no_peer += 1
+            return
+        try:
+            buf = msg.pack(self.mav)
+            self._conn.write(buf)
+        except Exception:
+            self.stats.tx_errors += 1
+            return
+        self.stats.tx_messages += 1
+        self.stats.tx_bytes += len(buf)
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)
+        if self._conn is not None:
+            try:
+                self._conn.close()
+            except Exception:
+                pass
+
+
+def open_link(sysid: int, compid: int, connect: str, baud: int = 57600) -> Link:
+    """``udpserver:HOST:PORT`` (the ``--udp`` default) or any pymavlink connection string."""
+    if connect.startswith("udpserver:"):
+        host, port = connect.removeprefix("udpserver:").rsplit(":", 1)
+        return UdpServerLink(sysid, compid, host, int(port))
+    return MavutilLink(sysid, compid, connect, baud)

@@ -1,0 +1,459 @@
+"""The guidance node: wires link, world picture, mission, controller tick and vehicle manager (asyncio).
+
+Hot path (one LOCAL_POSITION_NED from the own autopilot): decode -> own state in the swarm frame ->
+mission goal -> field tick (N = 1 plus fresh neighbours and threats) -> geofence -> one
+SET_POSITION_TARGET_LOCAL_NED (acceleration only, MAV_FRAME_LOCAL_NED, yaw ignored) -> log. Ticks run
+only on fresh own telemetry, at most one per period T of autopilot time; there is no timer that
+re-sends a setpoint, so if this process dies or stalls the autopilot's own offboard/guided failsafe fires.
+
+Around it: the companion HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER, 1 Hz), a watchdog (telemetry stale
+after ``telemetry_timeout_s`` autopilot seconds: nothing but the heartbeat is sent until it returns;
+stale neighbours and threats dropped), the vehicle manager's command sequence, and the formation command.
+
+Formation command (ground station -> node): COMMAND_LONG ``MAV_CMD_USER_1`` (31010) with
+param1 = index of the formation in the config's ``formations`` mapping (file order), param2 = CRC-24 of
+its name (a check that both sides use the same config); target_system = the vehicle's sysid or 0 for
+all, target_component = 191 or 0. Answered with COMMAND_ACK (ACCEPTED, or DENIED for an unknown
+formation / CRC mismatch). ``tools/set_formation.py NAME`` sends it.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import time
+import zlib
+from collections import deque
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from ..frames import GeoOrigin
+from ..obstacles import Spheres
+from ..scenario import Scenario
+from . import controller
+from .commands import Commander
+from .config import GuidanceSection, NodeSettings
+from .link import Link, mavlink
+from .mission import Mission
+from .vehicle import VehicleManager, decode_heartbeat
+from .world import OwnPicture, SwarmFrame, Traffic
+
+MAV_CMD_USER_1 = 31010
+MAV_CMD_SET_MESSAGE_INTERVAL, MAV_CMD_REQUEST_MESSAGE = 511, 512
+MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID = 18, 8
+MAV_STATE_STANDBY, MAV_STATE_ACTIVE = 3, 4
+MSG_HEARTBEAT, MSG_LPN, MSG_GPI, MSG_ORIGIN, MSG_CMD_LONG, MSG_ACK, MSG_ADSB = 0, 32, 33, 49, 76, 77, 246
+SEVERITY = {"takeover": 4, "failsafe": 4, "stale": 4, "error": 3, "command": 5}
+
+log = logging.getLogger("apf_guidance.node")
+
+
+def formation_crc(name: str) -> int:
+    """24-bit CRC of a formation name (exact in a float32 COMMAND_LONG parameter)."""
+    return zlib.crc32(name.encode()) & 0xFFFFFF
+
+
+class NeighbourView:
+    """Read-only mapping sysid -> extrapolated swarm position of the fresh neighbours (built lazily)."""
+
+    __slots__ = ("traffic", "now_s", "extrapolate")
+
+    def __init__(self, traffic: Traffic, now_s: float, extrapolate: bool) -> None:
+        self.traffic, self.now_s, self.extrapolate = traffic, now_s, extrapolate
+
+    def get(self, sysid: int, default: Any = None) -> Any:
+        tr = self.traffic.neighbours.get(sysid)
+        if tr is None or self.now_s - tr.t_s > self.traffic.neighbour_timeout_s:
+            return default
+        return tr.position_at(self.now_s, self.extrapolate)
+
+    def __contains__(self, sysid: object) -> bool:
+        return self.get(sysid) is not None
+
+    def __getitem__(self, sysid: int) -> np.ndarray:
+        p = self.get(sysid)
+        if p is None:
+            raise KeyError(sysid)
+        return p
+
+
+class TickStats:
+    """Loop timing: tick compute time and telemetry-in -> setpoint-out latency (wall seconds)."""
+
+    def __init__(self, keep: int = 4096) -> None:
+        self.latency_s: deque[float] = deque(maxlen=keep)
+        self.compute_s: deque[float] = deque(maxlen=keep)
+        self.ticks = 0
+        self.setpoints = 0
+        self.max_gap_s = 0.0     # largest autopilot-time gap between successive setpoints
+
+    def summary(self) -> dict[str, float]:
+        out: dict[str, float] = {"ticks": self.ticks, "setpoints": self.setpoints, "max_gap_s": self.max_gap_s}
+        for name, d in (("latency", self.latency_s), ("compute", self.compute_s)):
+            if d:
+                a = np.fromiter(d, float) * 1e6
+                out[f"{name}_p50_us"], out[f"{name}_p99_us"] = float(np.percentile(a, 50)), float(np.percentile(a, 99))
+                out[f"{name}_max_us"] = float(a.max())
+        return out
+
+
+class GuidanceNode:
+    """One vehicle's guidance. ``traffic`` may be shared by the nodes of one process (``traffic_owner``
+    is the one that feeds it); ``log_writer`` is a RunLogWriter or None."""
+
+    def __init__(self, settings: NodeSettings, scenario: Scenario, cfg: GuidanceSection, link: Link,
+                 traffic: Traffic | None = None, traffic_owner: bool = True, log_writer: Any = None,
+                 wall: Callable[[], float] = time.perf_counter) -> None:
+        self.settings, self.scenario, self.cfg, self.link = settings, scenario, cfg, link
+        self.sysid = settings.sysid
+        self.params = scenario.params
+        self.wall = wall
+        home = GeoOrigin(scenario.home_lat_deg, scenario.home_lon_deg, scenario.home_alt_msl_m)
+        frame = traffic.frame if traffic is not None else SwarmFrame(home)
+        self.own = OwnPicture(frame)
+        self.traffic = traffic or Traffic(frame, cfg.neighbour_timeout_s, cfg.threat_timeout_s,
+                                          {th.name: th.radius_m for th in scenario.threats}, cfg.threat_radius_m)
+        self.traffic_owner = traffic_owner
+        takeoff_alt = settings.takeoff_alt_m
+        self.mission = Mission(scenario, self.sysid, takeoff_alt, cfg.start_tolerance_m, cfg.start_timeout_s)
+        self.takeoff_alt_m = float(-self.mission.takeoff_point[2])
+        self.vehicle = VehicleManager(settings.arm, self.takeoff_alt_m, cfg.offboard_warmup_s,
+                                      cfg.takeoff_reached_fraction, self.report)
+        self.commander = Commander(self._send_command, self._wait_fresh, self.report, cfg.command_timeout_s,
+                                   cfg.command_retries)
+        self.log_writer = log_writer
+        self.stats = TickStats()
+        self.dropped: dict[str, int] = {}
+        self.events: list[tuple[float, str, str]] = []
+        self.stale = True                # no telemetry yet counts as stale for commands
+        self._was_fresh = False
+        self._last_tick_t: float | None = None
+        self._last_sp_t: float | None = None
+        self._stream_since: float | None = None
+        self._resumed = False
+        self._tasks: list[asyncio.Task] = []
+        self._closed = False
+        self._fence = scenario.geofence
+        self._tick_threshold_s = 0.75 * self.params.dt_s
+        self._log_count = 0
+        self._neighbour_ids_logged: set[int] = set()
+
+    # ------------------------------------------------------------------------------------- reporting
+    def now_s(self) -> float | None:
+        return self.own.clock.now(self.wall())
+
+    def report(self, kind: str, text: str) -> None:
+        """An event: the node's log, the MCAP /events channel and (for the important ones) STATUSTEXT."""
+        now = self.now_s() or 0.0
+        self.events.append((now, kind, text))
+        log.info("sysid %d: %s: %s", self.sysid, kind, text)
+        if self.log_writer is not None:
+            try:
+                self.log_writer.event(max(0.0, now), self.sysid, kind, text)
+            except Exception:
+                pass
+        if self.settings.statustext and kind in ("takeover", "failsafe", "stale", "resume", "control", "command",
+                                                 "mission", "formation", "takeoff"):
+            self._statustext(SEVERITY.get(kind, 6), f"APF{self.sysid} {text}")
+
+    def _statustext(self, severity: int, text: str) -> None:
+        if self.stale and self.own.state is not None and severity > 4:
+            return   # while stale only the heartbeat (and warnings) leave
+        try:
+            self.link.send(self.link.mav.statustext_encode(severity, text[:50].encode()))
+        except Exception:
+            self._drop("send_error")
+
+    def _drop(self, why: str) -> None:
+        self.dropped[why] = self.dropped.get(why, 0) + 1
+
+    # ------------------------------------------------------------------------------------- receive
+    def on_message(self, msg: Any, wall: float, addr: Any = None) -> None:
+        """Every decoded message; never raises (bad input is dropped and counted)."""
+        try:
+            self._dispatch(msg, wall, addr)
+        except Exception as err:   # e.g. a field of the wrong type in a hand-made message
+            self._drop("error")
+            log.debug("sysid %d: dropped %s: %r", self.sysid, msg.get_type(), err)
+
+    def _dispatch(self, msg: Any, wall: float, addr: Any) -> None:
+        mid = msg.get_msgId()
+        src = msg.get_srcSystem()
+        if mid == MSG_LPN:
+            if src != self.sysid:
+                self._drop("foreign_local_position")
+                return
+            st = self.own.update(msg.time_boot_ms, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, wall)
+            if self.own.clock.wall_s == wall:      # accepted into the clock: telemetry is alive
+                self._mark_fresh()
+            if st is None:
+                self._drop("no_origin" if self.own.origin is None else "bad_local_position")
+                return
+            self._on_fresh_state(wall)
+        elif mid == MSG_GPI:
+            if src == self.sysid:
+                return
+            if self.traffic_owner:
+                now = self.own.clock.now(wall)
+                if now is None:
+                    self._drop("neighbour_before_own_time")
+                    return
+                if not self.traffic.update_neighbour(src, msg.lat, msg.lon, msg.alt, msg.vx, msg.vy, msg.vz, now):
+                    self._drop("bad_neighbour")
+        elif mid == MSG_ADSB:
+            if self.traffic_owner:
+                now = self.own.clock.now(wall)
+                if now is None:
+                    self._drop("threat_before_own_time")
+                    return
+                cs = msg.callsign if isinstance(msg.callsign, str) else msg.callsign.decode(errors="replace")
+                if not self.traffic.update_threat(msg.ICAO_address, cs.rstrip("\x00"), msg.lat, msg.lon,
+                                                  msg.altitude, msg.heading, msg.hor_velocity, msg.ver_velocity,
+                                                  msg.flags, now):
+                    self._drop("bad_threat")
+        elif mid == MSG_HEARTBEAT:
+            if src != self.sysid or msg.get_srcComponent() != 1:
+                return
+            st = decode_heartbeat(msg.autopilot, msg.base_mode, msg.custom_mode, msg.system_status,
+                                  self.settings.flavor)
+            if st is None:
+                self._drop("unknown_autopilot")
+                return
+            self.vehicle.on_status(st, self.commanding())
+        elif mid == MSG_ORIGIN:
+            if src != self.sysid:
+                return
+            prev = self.own.origin
+            if self.own.set_origin(msg.latitude, msg.longitude, msg.altitude) and prev != self.own.origin:
+                o = self.own.origin
+                self.report("origin", f"EKF origin {o.lat_deg:.7f} {o.lon_deg:.7f} {o.alt_m:.2f} m")
+        elif mid == MSG_ACK:
+            if src == self.sysid:
+                self.commander.on_ack(msg.command, msg.result)
+        elif mid == MSG_CMD_LONG:
+            self._on_command(msg, addr)
+
+    def _on_command(self, msg: Any, addr: Any) -> None:
+        if msg.target_system not in (0, self.sysid) or msg.target_component not in (0, self.settings.compid):
+            return
+        if msg.command != MAV_CMD_USER_1:
+            return
+        names = list(self.scenario.formations)
+        idx = int(round(msg.param1)) if math.isfinite(msg.param1) else -1
+        ok = 0 <= idx < len(names) and formation_crc(names[idx]) == int(round(msg.param2))
+        if ok:
+            if not (self.mission.manual and self.mission.formation == names[idx]):
+                self.mission.command_formation(names[idx])   # retries of the same command are no-ops
+                self._flush_mission_events()
+        else:
+            self.report("formation", f"formation command rejected (index {msg.param1:g})")
+        ack = self.link.mav.command_ack_encode(MAV_CMD_USER_1, 0 if ok else 2, 0, 0, msg.get_srcSystem(),
+                                               msg.get_srcComponent())
+        self.link.send_to(ack, addr) if addr is not None else self.link.send(ack)
+
+    # ------------------------------------------------------------------------------------- the tick
+    def commanding(self) -> bool:
+        """A setpoint left from fresh telemetry within the telemetry timeout."""
+        now = self.now_s()
+        return (not self.stale and self._last_sp_t is not None and now is not None
+                and now - self._last_sp_t <= self.cfg.telemetry_timeout_s)
+
+    def _mark_fresh(self) -> None:
+        if self.stale:
+            self.stale = False
+            if self._was_fresh:
+                self.report("resume", "telemetry back: commanding again")
+            self._was_fresh = True
+
+    def _on_fresh_state(self, wall: float) -> None:
+        st = self.own.state
+        last = self._last_tick_t
+        if last is not None and st.t_s - last < self._tick_threshold_s:
+            return
+        self._last_tick_t = st.t_s
+        self._tick(st, wall)
+
+    def _tick(self, st: Any, wall_rx: float) -> None:
+        now = st.t_s
+        t0 = time.perf_counter()
+        view = NeighbourView(self.traffic, now, self.cfg.extrapolate)
+        vs = self.vehicle.status
+        if not self._resumed and vs is not None:
+            self._resumed = True
+            if vs.armed and -st.local_ned_m[2] > 1.0:
+                self.mission.resume(now, view)
+        goal = self.mission.update(now, st.pos_ned_m, view)
+        if self.mission.events:
+            self._flush_mission_events()
+        others = self.traffic.neighbour_positions(now, self.sysid, self.cfg.extrapolate)
+        c, r = self.traffic.threat_spheres(now, self.cfg.extrapolate)
+        threats = Spheres(c, r) if len(r) else Spheres()
+        try:
+            out = controller.tick(st.pos_ned_m, st.vel_ned_mps, goal, self.params, self.scenario.obstacles,
+                                  threats, others, self._fence, self.cfg.geofence_margin_m)
+        except ValueError:
+            self._drop("bad_tick_input")
+            return
+        a = out.accel_ned_mps2
+        sent = False
+        if self.vehicle.setpoints_allowed():
+            msg = self.link.mav.set_position_target_local_ned_encode(
+                int(st.t_s * 1000) & 0xFFFFFFFF, self.sysid, 1, controller.MAV_FRAME_LOCAL_NED,
+                controller.ACCEL_ONLY_TYPE_MASK, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                float(a[0]), float(a[1]), float(a[2]), 0.0, 0.0)
+            self.link.send(msg)
+            t_sent = time.perf_counter()
+            sent = True
+            self.stats.setpoints += 1
+            self.stats.latency_s.append(t_sent - wall_rx)
+            if self._last_sp_t is None or now - self._last_sp_t > 3.0 * self.params.dt_s:
+                self._stream_since = now
+            elif self._last_sp_t is not None:
+                self.stats.max_gap_s = max(self.stats.max_gap_s, now - self._last_sp_t)
+            self._last_sp_t = now
+        else:
+            self._stream_since = None
+        self.stats.ticks += 1
+        self.stats.compute_s.append(time.perf_counter() - t0)
+        w = self.log_writer
+        if w is not None:
+            self._log_count += 1
+            if self._log_count % self.cfg.log_every == 0:
+                self._log_tick(now, st, goal, out, a, sent, len(others))
+
+    def _log_tick(self, now: float, st: Any, goal: np.ndarray, out: Any, a: np.ndarray, sent: bool, k: int) -> None:
+        f = out.field
+        try:
+            self.log_writer.vehicle_states(now, [self.sysid], st.pos_ned_m, st.vel_ned_mps, goal, a, {
+                "attraction": f.attraction[0], "repulsion": f.repulsion[0], "interaction": f.interaction[0],
+                "friction": f.friction[0]})
+            if not sent or out.geofence_active:
+                self.log_writer.json("/node/setpoint_flags", now, {"t_s": now, "sent": sent,
+                                                                   "geofence_active": bool(out.geofence_active)})
+        except Exception:
+            self._drop("log_error")
+
+    def _flush_mission_events(self) -> None:
+        events, self.mission.events = self.mission.events, []
+        for text in events:
+            self.report("mission" if "mission" in text or "resumed" in text else "formation", text)
+
+    # ------------------------------------------------------------------------------------- commands
+    def _send_command(self, command_id: int, confirmation: int, p: tuple[float, ...]) -> None:
+        self.link.send(self.link.mav.command_long_encode(self.sysid, 1, command_id, confirmation, *p))
+
+    async def _wait_fresh(self) -> None:
+        while self.stale:
+            await asyncio.sleep(0.02)
+
+    async def wait_for(self, predicate: Callable[[], bool], timeout_s: float | None = None) -> bool:
+        t_end = None if timeout_s is None else time.monotonic() + timeout_s
+        while not predicate():
+            if t_end is not None and time.monotonic() > t_end:
+                return False
+            await asyncio.sleep(0.02)
+        return True
+
+    async def command(self, name: str, command_id: int, *params: float) -> int | None:
+        return await self.commander.command(name, command_id, *params)
+
+    def streaming_s(self) -> float:
+        now = self.now_s()
+        if self._stream_since is None or now is None or self._last_sp_t is None:
+            return 0.0
+        if now - self._last_sp_t > 3.0 * self.params.dt_s + 0.1:
+            return 0.0
+        return now - self._stream_since
+
+    def altitude_m(self) -> float | None:
+        st = self.own.state
+        return None if st is None else float(-st.local_ned_m[2])
+
+    def fresh(self) -> bool:
+        return not self.stale
+
+    # ------------------------------------------------------------------------------------- tasks
+    def _heartbeat(self) -> None:
+        status = MAV_STATE_ACTIVE if self.vehicle.in_control else MAV_STATE_STANDBY
+        self.link.send(self.link.mav.heartbeat_encode(MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 0,
+                                                      self.mission.step, status))
+
+    async def _heartbeat_loop(self) -> None:
+        while True:
+            self._heartbeat()
+            await asyncio.sleep(self.cfg.heartbeat_period_s)
+
+    async def _watchdog(self) -> None:
+        period = min(0.05, self.cfg.telemetry_timeout_s / 5)
+        next_stats = time.monotonic() + 1.0
+        while True:
+            await asyncio.sleep(period)
+            wall = self.wall()
+            if not self.stale and self.own.age_s(wall) > self.cfg.telemetry_timeout_s:
+                self.stale = True
+                self.report("stale", f"telemetry stale >{self.cfg.telemetry_timeout_s:g}s: not commanding")
+            now = self.own.clock.now(wall)
+            if now is not None and self.traffic_owner:
+                for kind, tr in self.traffic.prune(now):
+                    self.report("drop", f"{kind} {tr.name or tr.key} lost (no update for {now - tr.t_s:.1f} s)")
+            if time.monotonic() >= next_stats:
+                next_stats += 1.0
+                self._log_stats(now)
+
+    def _log_stats(self, now: float | None) -> None:
+        if self.log_writer is None or now is None or now < 0:
+            return
+        try:
+            self.log_writer.json("/node/timing", now, {"t_s": now, **self.stats.summary(),
+                                                       "clock_rate": self.own.clock.rate})
+            self.log_writer.json("/node/link", now, {"t_s": now, **self.link.stats.as_dict(),
+                                                     "dropped": dict(self.dropped),
+                                                     "rejected_own": self.own.rejected,
+                                                     "rejected_traffic": self.traffic.rejected,
+                                                     "neighbours": len(self.traffic.neighbours),
+                                                     "threats": len(self.traffic.threats)})
+        except Exception:
+            self._drop("log_error")
+
+    async def _setup(self) -> None:
+        """Ask for the telemetry the node needs (optional: a 'no' is reported, not fatal)."""
+        await self.wait_for(lambda: self.vehicle.status is not None)
+        if self.own.origin is None:
+            await self.wait_for(lambda: self.own.origin is not None, 3.0)
+            if self.own.origin is None:
+                await self.commander.command("request GPS_GLOBAL_ORIGIN", MAV_CMD_REQUEST_MESSAGE, MSG_ORIGIN)
+        if self.cfg.setpoint_interval_request:
+            await self.commander.command("LOCAL_POSITION_NED interval", MAV_CMD_SET_MESSAGE_INTERVAL, MSG_LPN,
+                                         round(self.params.dt_s * 1e6))
+
+    async def _run_vehicle(self) -> None:
+        await self._setup()
+        await self.vehicle.run(self)
+
+    async def start(self) -> None:
+        await self.link.start(self.on_message)
+        self._tasks = [asyncio.create_task(c) for c in (self._heartbeat_loop(), self._watchdog(), self._run_vehicle())]
+
+    async def run(self) -> None:
+        """Start and run until cancelled."""
+        await self.start()
+        try:
+            await asyncio.gather(*self._tasks)
+        finally:
+            await self.close()
+
+    async def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        for t in self._tasks:
+            t.cancel()
+        await asyncio.gather(*self._tasks, return_exceptions=True)
+        self._log_stats(self.now_s())
+        self.link.close()
+
+
+__all__ = ["GuidanceNode", "formation_crc", "mavlink"]

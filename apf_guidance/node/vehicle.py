@@ -1,0 +1,213 @@
+"""The vehicle manager: flavour, mode and arming decisions, and the take-off sequence per flavour.
+
+Rules (safety first):
+
+* It arms, changes mode and takes off only with ``--arm``. Without it, it waits for a pilot or ground
+  station to select OFFBOARD (PX4) or GUIDED (ArduPilot).
+* PX4: stream setpoints for ``offboard_warmup_s`` (the vehicle needs a >= 2 Hz stream for ~1 s), then
+  DO_SET_MODE OFFBOARD, then ARM; the setpoints then lift it to its take-off point.
+  ArduPilot: ARM, DO_SET_MODE GUIDED (4), NAV_TAKEOFF to the take-off altitude; no setpoint is sent
+  until the climb has reached ``takeoff_reached_fraction`` of it, then acceleration targets.
+* Never fight: if the mode leaves OFFBOARD/GUIDED while the node was commanding on fresh telemetry, a
+  pilot or ground station took over. From then on this process sends no mode, arm or take-off command
+  (for the rest of its life), says so (STATUSTEXT and its log), and keeps streaming setpoints only from
+  fresh telemetry: the autopilot ignores them outside OFFBOARD/GUIDED, and on PX4 the stream is what lets
+  the pilot hand back by selecting OFFBOARD; the node then resumes control.
+* If the mode left while the node was *not* commanding (its telemetry was stale, or it was not running:
+  the autopilot's own failsafe fired), then with ``--arm`` it asks for OFFBOARD/GUIDED again once its
+  telemetry is fresh (PX4 after a new warm-up of the stream). That is how a restarted node takes its
+  vehicle back; it never re-arms a vehicle that it has seen armed and that was then disarmed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol
+
+PX4, ARDUPILOT = "px4", "ardupilot"
+MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4 = 3, 12
+MAV_MODE_FLAG_SAFETY_ARMED, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 128, 1
+PX4_MAIN_OFFBOARD, ARDUCOPTER_GUIDED = 6, 4
+MAV_CMD_NAV_TAKEOFF, MAV_CMD_DO_SET_MODE, MAV_CMD_COMPONENT_ARM_DISARM = 22, 176, 400
+
+_PX4_MAIN = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED",
+             8: "RATTITUDE", 9: "SIMPLE", 10: "TERMINATION"}
+_PX4_AUTO = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND", 8: "FOLLOW", 9: "PRECLAND"}
+_ACM = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL", 7: "CIRCLE",
+        9: "LAND", 11: "DRIFT", 13: "SPORT", 14: "FLIP", 15: "AUTOTUNE", 16: "POSHOLD", 17: "BRAKE",
+        18: "THROW", 19: "AVOID_ADSB", 20: "GUIDED_NOGPS", 21: "SMART_RTL", 27: "AUTO_RTL"}
+
+
+def flavor_of(autopilot: int) -> str | None:
+    return {MAV_AUTOPILOT_PX4: PX4, MAV_AUTOPILOT_ARDUPILOTMEGA: ARDUPILOT}.get(autopilot)
+
+
+def mode_name(flavor: str, custom_mode: int) -> str:
+    if flavor == PX4:
+        main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+        name = _PX4_MAIN.get(main, f"MODE{main}")
+        return f"{name}.{_PX4_AUTO.get(sub, sub)}" if main == 4 else name
+    return _ACM.get(custom_mode, f"MODE{custom_mode}")
+
+
+def is_guided(flavor: str, custom_mode: int) -> bool:
+    if flavor == PX4:
+        return (custom_mode >> 16) & 0xFF == PX4_MAIN_OFFBOARD
+    return custom_mode == ARDUCOPTER_GUIDED
+
+
+@dataclass(frozen=True)
+class VehicleStatus:
+    """What a vehicle HEARTBEAT says."""
+
+    flavor: str
+    armed: bool
+    guided: bool
+    mode: str
+    custom_mode: int
+    system_status: int
+
+
+def decode_heartbeat(autopilot: int, base_mode: int, custom_mode: int, system_status: int,
+                     forced_flavor: str = "auto") -> VehicleStatus | None:
+    """The status from an autopilot HEARTBEAT (None if it is not from an autopilot we know)."""
+    flavor = flavor_of(autopilot) if forced_flavor == "auto" else forced_flavor
+    if flavor is None:
+        return None
+    return VehicleStatus(flavor, bool(base_mode & MAV_MODE_FLAG_SAFETY_ARMED), is_guided(flavor, custom_mode),
+                         mode_name(flavor, custom_mode), custom_mode, system_status)
+
+
+class Context(Protocol):
+    """What the take-off sequence needs from the node (a fake in the tests)."""
+
+    async def command(self, name: str, command_id: int, *params: float) -> int | None: ...
+    async def wait_for(self, predicate: Callable[[], bool], timeout_s: float | None = None) -> bool: ...
+    def streaming_s(self) -> float: ...       # autopilot seconds of continuous setpoint stream
+    def altitude_m(self) -> float | None: ...  # height above the own origin (-z of LOCAL_POSITION_NED)
+    def fresh(self) -> bool: ...              # own telemetry is fresh
+
+
+class VehicleManager:
+    """Mode/arming state for one vehicle; ``on_status`` is pure, ``run`` drives the commands."""
+
+    def __init__(self, arm: bool, takeoff_alt_m: float, warmup_s: float, reached_fraction: float,
+                 report: Callable[[str, str], None]) -> None:
+        self.arm = arm
+        self.takeoff_alt_m = takeoff_alt_m
+        self.warmup_s = warmup_s
+        self.reached_fraction = reached_fraction
+        self.report = report                    # (kind, text)
+        self.status: VehicleStatus | None = None
+        self.hold = False                       # a pilot took over: never command again
+        self.climbing = False                   # ArduPilot take-off climb: no setpoints
+        self.seen_armed = False
+        self.had_control = False
+        self.want_mode = False                  # ask for OFFBOARD/GUIDED again (failsafe recovery)
+
+    # --------------------------------------------------------------------------------- pure decisions
+    @property
+    def flavor(self) -> str | None:
+        return None if self.status is None else self.status.flavor
+
+    @property
+    def in_control(self) -> bool:
+        s = self.status
+        return s is not None and s.armed and s.guided
+
+    def setpoints_allowed(self) -> bool:
+        """Whether a fresh tick may send its setpoint (never during the ArduPilot take-off climb)."""
+        return self.status is not None and not self.climbing
+
+    def on_status(self, st: VehicleStatus, commanding: bool) -> None:
+        """A new HEARTBEAT. ``commanding``: the node sent a setpoint from fresh telemetry just now."""
+        prev = self.status
+        self.status = st
+        if st.armed:
+            self.seen_armed = True
+        if prev is None:
+            self.report("mode", f"vehicle {st.flavor} {st.mode} {'armed' if st.armed else 'disarmed'}")
+        elif prev.mode != st.mode or prev.armed != st.armed:
+            self.report("mode", f"mode {prev.mode} -> {st.mode}, {'armed' if st.armed else 'disarmed'}")
+        if self.in_control:
+            if not self.had_control or (prev is not None and not (prev.guided and prev.armed)):
+                self.report("control", f"in control ({st.mode})")
+            self.had_control, self.want_mode = True, False
+        elif prev is not None and prev.guided and not st.guided and self.had_control:
+            if commanding or self.hold:
+                if not self.hold:
+                    self.report("takeover", f"pilot took over ({st.mode}); not commanding modes")
+                self.hold = True
+                self.climbing = False
+            else:
+                self.report("failsafe", f"left {prev.mode} while not commanding ({st.mode})")
+                self.want_mode = self.arm and st.armed
+
+    # --------------------------------------------------------------------------------- the sequence
+    async def run(self, ctx: Context) -> None:
+        """With ``--arm``: take the vehicle (take-off or resume); then recover from failsafes. Returns
+        only when cancelled or when a pilot took over."""
+        if not self.arm:
+            return
+        await ctx.wait_for(lambda: self.status is not None and ctx.fresh() and ctx.altitude_m() is not None)
+        st = self.status
+        airborne = st.armed and (ctx.altitude_m() or 0.0) > 1.0
+        if airborne:
+            self.want_mode = not st.guided
+        elif st.flavor == PX4:
+            await self._px4_takeoff(ctx)
+        else:
+            await self._ardupilot_takeoff(ctx)
+        while not self.hold:
+            await ctx.wait_for(lambda: self.hold or (self.want_mode and ctx.fresh()))
+            if self.hold:
+                return
+            await self._request_mode(ctx)
+            self.want_mode = False
+
+    async def _request_mode(self, ctx: Context) -> int | None:
+        st = self.status
+        if self.hold or st is None or st.guided:
+            return None
+        if st.flavor == PX4:
+            await ctx.wait_for(lambda: self.hold or ctx.streaming_s() >= self.warmup_s)
+            if self.hold:
+                return None
+            return await ctx.command("set mode OFFBOARD", MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                     PX4_MAIN_OFFBOARD, 0)
+        return await ctx.command("set mode GUIDED", MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                 ARDUCOPTER_GUIDED)
+
+    async def _arm(self, ctx: Context) -> bool:
+        if self.hold:
+            return False
+        if self.status is not None and self.status.armed:
+            return True
+        return await ctx.command("arm", MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+
+    async def _px4_takeoff(self, ctx: Context) -> None:
+        if await self._request_mode(ctx) not in (0, None):
+            return
+        await ctx.wait_for(lambda: self.hold or (self.status is not None and self.status.guided), 5.0)
+        if not self.hold:
+            await self._arm(ctx)
+
+    async def _ardupilot_takeoff(self, ctx: Context) -> None:
+        self.climbing = True
+        try:
+            if not await self._arm(ctx):
+                return
+            if await self._request_mode(ctx) not in (0, None):
+                return
+            await ctx.wait_for(lambda: self.hold or (self.status is not None and self.status.guided), 5.0)
+            if self.hold:
+                return
+            if await ctx.command("take-off", MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, self.takeoff_alt_m) != 0:
+                return
+            target = self.reached_fraction * self.takeoff_alt_m
+            ok = await ctx.wait_for(lambda: self.hold or (ctx.altitude_m() or 0.0) >= target, 60.0)
+            if not ok:
+                self.report("takeoff", f"climb did not reach {target:.1f} m in time; taking over anyway")
+        finally:
+            self.climbing = False

@@ -1,0 +1,165 @@
+"""Fakes for the node's unit tests: a link that records what the node sends, and a tiny autopilot.
+
+The fake autopilot is a point mass that obeys acceleration setpoints only while armed in OFFBOARD
+(PX4) or GUIDED (ArduPilot), answers commands with COMMAND_ACK, and streams LOCAL_POSITION_NED,
+HEARTBEAT and GPS_GLOBAL_ORIGIN. It is a test double, not an emulator.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
+
+from apf_guidance.node.config import GuidanceSection, NodeSettings  # noqa: E402
+from apf_guidance.node.link import Link, make_mav  # noqa: E402
+from apf_guidance.node.node import GuidanceNode  # noqa: E402
+from apf_guidance.scenario import parse_scenario  # noqa: E402
+
+HOME = (47.397742, 8.545594, 488.0)
+
+
+def one_vehicle_scenario(**extra):
+    data = {
+        "name": "unit", "vehicles": [{"sysid": 3, "start_ned_m": [0, 0, -5]}],
+        "formations": {"a": {"shape": "explicit", "slots_ned_m": [[6, 0, -5]]},
+                       "b": {"shape": "explicit", "slots_ned_m": [[6, 4, -5]]}},
+        "schedule": [{"formation": "a"}],
+        "geofence": {"min_ned_m": [-10, -10, -20], "max_ned_m": [20, 20, 0]},
+        "guidance": {"start_timeout_s": 0.0},
+    }
+    data.update(extra)
+    return parse_scenario(data)
+
+
+class FakeLink(Link):
+    def __init__(self, sysid: int = 3, compid: int = 191) -> None:
+        super().__init__(sysid, compid)
+        self.sent: list = []
+        self.on_message = None
+        self._decoder = make_mav(255, 0)
+
+    async def start(self, on_message) -> None:
+        self.on_message = on_message
+
+    def send(self, msg) -> None:
+        buf = msg.pack(self.mav)
+        self.stats.tx_messages += 1
+        self.sent.extend(self._decoder.parse_buffer(buf) or [])
+
+    def sent_of(self, name: str) -> list:
+        return [m for m in self.sent if m.get_type() == name]
+
+
+class FakeAutopilot:
+    def __init__(self, link: FakeLink, flavor: str = "px4", sysid: int = 3, speedup: float = 10.0) -> None:
+        self.link, self.flavor, self.sysid, self.speedup = link, flavor, sysid, speedup
+        self.mav = make_mav(sysid, 1)
+        self.parser = make_mav(255, 0)
+        self.pos = np.zeros(3)
+        self.vel = np.zeros(3)
+        self.acc = np.zeros(3)
+        self.t = 1.0
+        self.armed = False
+        self.mode = 0 if flavor == "ardupilot" else 3 << 16   # STABILIZE / POSCTL
+        self.commands: list = []
+        self.setpoint_times: list[float] = []
+        self.telemetry = True
+        self.deny: dict[int, int] = {}
+        self.ack = True
+        self._seen = 0
+        self.takeoff_target: float | None = None
+
+    @property
+    def guided(self) -> bool:
+        return self.mode == 4 if self.flavor == "ardupilot" else (self.mode >> 16) & 0xFF == 6
+
+    def deliver(self, msg) -> None:
+        buf = msg.pack(self.mav)
+        for m in self.parser.parse_buffer(buf) or []:
+            self.link.on_message(m, __import__("time").perf_counter(), ("127.0.0.1", 1))
+
+    def _handle_sent(self) -> None:
+        new = self.link.sent[self._seen:]
+        self._seen = len(self.link.sent)
+        for m in new:
+            kind = m.get_type()
+            if kind == "COMMAND_LONG":
+                self.commands.append(m)
+                res = self.deny.get(m.command, 0)
+                if res == 0:
+                    if m.command == 400:
+                        self.armed = m.param1 == 1
+                    elif m.command == 176:
+                        self.mode = int(m.param2) if self.flavor == "ardupilot" else int(m.param2) << 16
+                    elif m.command == 22:
+                        self.takeoff_target = m.param7
+                if self.ack:
+                    self.deliver(self.mav.command_ack_encode(m.command, res, 0, 0, 3, 191))
+            elif kind == "SET_POSITION_TARGET_LOCAL_NED":
+                self.setpoint_times.append(self.t)
+                if self.armed and self.guided and self.takeoff_target is None:
+                    self.acc = np.array([m.afx, m.afy, m.afz])
+
+    def step(self, dt: float = 0.02) -> None:
+        self._handle_sent()
+        self.t += dt
+        if self.takeoff_target is not None:
+            self.vel = np.array([0, 0, -1.0])
+            if -self.pos[2] >= self.takeoff_target:
+                self.takeoff_target, self.vel = None, np.zeros(3)
+        else:
+            if not (self.armed and self.guided):
+                self.acc = np.zeros(3)
+                self.vel = np.zeros(3)
+            self.vel = self.vel + self.acc * dt
+        self.pos = self.pos + self.vel * dt
+        if self.pos[2] > 0:
+            self.pos[2], self.vel[2] = 0.0, min(0.0, self.vel[2])
+        if not self.telemetry:
+            return
+        ms = int(self.t * 1000)
+        self.deliver(self.mav.local_position_ned_encode(ms, *self.pos, *self.vel))
+        if ms % 500 < int(dt * 1000):
+            ap = 12 if self.flavor == "px4" else 3
+            base = 1 | (128 if self.armed else 0)
+            self.deliver(self.mav.heartbeat_encode(2, ap, base, self.mode, 4 if self.armed else 3))
+            self.deliver(self.mav.gps_global_origin_encode(int(HOME[0] * 1e7), int(HOME[1] * 1e7),
+                                                           int(HOME[2] * 1000), 0))
+
+    async def run_for(self, sim_s: float, dt: float = 0.02) -> None:
+        for _ in range(int(round(sim_s / dt))):
+            self.step(dt)
+            await asyncio.sleep(dt / self.speedup)
+
+
+@pytest.fixture
+def make_node():
+    made = []
+
+    def factory(flavor="px4", arm=True, scenario=None, cfg=None, speedup=10.0, **settings):
+        scenario = scenario or one_vehicle_scenario()
+        link = FakeLink()
+        cfg = cfg or GuidanceSection.model_validate(scenario.guidance)
+        node = GuidanceNode(NodeSettings(sysid=3, connect="fake", arm=arm, **settings), scenario, cfg, link)
+        ap = FakeAutopilot(link, flavor, speedup=speedup)
+        made.append(node)
+        return node, ap, link
+
+    yield factory
+    for n in made:
+        for t in n._tasks:
+            t.cancel()
+
+
+__all__ = ["FakeAutopilot", "FakeLink", "one_vehicle_scenario", "mavlink"]
+
+
+@pytest.fixture
+def scenario_factory():
+    return one_vehicle_scenario

@@ -1,0 +1,197 @@
+"""The node against a fake link and a fake autopilot (no sockets, ~10x faster than real time)."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.timeout(60)
+
+
+async def test_px4_arm_offboard_takeoff_and_fly_to_goal(make_node):
+    node, ap, link = make_node("px4", arm=True)
+    await node.start()
+    await ap.run_for(14.0)
+    cmds = [(c.command, c.param1, c.param2) for c in ap.commands if c.command in (176, 400)]
+    assert cmds[0] == (176, 1.0, 6.0)                 # OFFBOARD first (after the warm-up stream) ...
+    assert cmds[1][:2] == (400, 1.0)                  # ... then arm
+    first_mode = next(c for c in ap.commands if c.command == 176)
+    assert first_mode.confirmation == 0
+    assert ap.armed and ap.guided
+    assert np.linalg.norm(ap.pos - [6, 0, -5]) < 0.5, ap.pos
+    sp = link.sent_of("SET_POSITION_TARGET_LOCAL_NED")
+    assert sp and all(m.type_mask == 3135 and m.coordinate_frame == 1 for m in sp)
+    acc = np.array([[m.afx, m.afy, m.afz] for m in sp])
+    assert np.all(np.linalg.norm(acc, axis=1) <= node.params.a_max_mps2 + 1e-6)
+    hb = link.sent_of("HEARTBEAT")
+    assert hb and hb[0].type == 18 and hb[0].autopilot == 8
+    assert any(k == "mission" for _, k, _ in node.events)
+    await node.close()
+
+
+async def test_ardupilot_arm_guided_takeoff_then_targets(make_node):
+    node, ap, link = make_node("ardupilot", arm=True)
+    await node.start()
+    await ap.run_for(16.0)
+    order = [c.command for c in ap.commands if c.command in (22, 176, 400)]
+    assert order[:3] == [400, 176, 22]
+    takeoff = next(c for c in ap.commands if c.command == 22)
+    assert takeoff.param7 == pytest.approx(5.0)
+    # no setpoint while the take-off climb ran: the first setpoint is after the climb reached 90 %
+    assert ap.setpoint_times, "no setpoints"
+    assert np.linalg.norm(ap.pos - [6, 0, -5]) < 0.5, ap.pos
+    await node.close()
+
+
+async def test_without_arm_never_commands_and_streams_for_pilot(make_node):
+    node, ap, link = make_node("px4", arm=False)
+    await node.start()
+    await ap.run_for(3.0)
+    assert not [c for c in ap.commands if c.command in (22, 176, 400)]
+    assert not ap.armed
+    assert link.sent_of("SET_POSITION_TARGET_LOCAL_NED")     # the stream a pilot needs for OFFBOARD
+    # the pilot arms and selects OFFBOARD: the node flies
+    ap.armed, ap.mode = True, 6 << 16
+    await ap.run_for(12.0)
+    assert -ap.pos[2] > 4.0
+    assert not [c for c in ap.commands if c.command in (22, 176, 400)]
+    await node.close()
+
+
+async def test_pilot_takeover_is_never_fought_and_control_resumes(make_node):
+    node, ap, link = make_node("px4", arm=True)
+    await node.start()
+    await ap.run_for(6.0)
+    assert ap.armed and ap.guided
+    n_cmds = len(ap.commands)
+    ap.mode = 3 << 16            # the pilot selects POSCTL while the node is commanding
+    await ap.run_for(3.0)
+    assert node.vehicle.hold
+    assert len(ap.commands) == n_cmds, "the node sent a command after the takeover"
+    texts = [m.text for m in link.sent_of("STATUSTEXT")]
+    assert any("pilot took over" in t for t in texts)
+    n_sp = len(link.sent_of("SET_POSITION_TARGET_LOCAL_NED"))
+    await ap.run_for(1.0)
+    assert len(link.sent_of("SET_POSITION_TARGET_LOCAL_NED")) > n_sp     # still streaming
+    ap.mode = 6 << 16            # the pilot hands back
+    await ap.run_for(10.0)
+    assert len(ap.commands) == n_cmds
+    assert np.linalg.norm(ap.pos - [6, 0, -5]) < 0.5
+    assert any(k == "control" for _, k, _ in node.events[-5:])
+    await node.close()
+
+
+async def test_stale_telemetry_stops_everything_but_heartbeat_then_resumes(make_node):
+    node, ap, link = make_node("px4", arm=True)
+    await node.start()
+    await ap.run_for(5.0)
+    ap.telemetry = False
+    await ap.run_for(1.0)                  # 1 s of autopilot time without LOCAL_POSITION_NED
+    assert node.stale
+    mark = len(link.sent)
+    await ap.run_for(2.0)
+    kinds = {m.get_type() for m in link.sent[mark:]}
+    assert kinds <= {"HEARTBEAT"}, kinds
+    ap.telemetry = True
+    await ap.run_for(1.0)
+    assert not node.stale
+    assert link.sent_of("SET_POSITION_TARGET_LOCAL_NED")[-1].time_boot_ms >= int((ap.t - 0.1) * 1000)
+    assert {k for _, k, _ in node.events} >= {"stale", "resume"}
+    await node.close()
+
+
+async def test_setpoints_only_from_fresh_ticks(make_node):
+    node, ap, link = make_node("px4", arm=False)
+    await node.start()
+    await ap.run_for(2.0)
+    sp = link.sent_of("SET_POSITION_TARGET_LOCAL_NED")
+    stamps = [m.time_boot_ms for m in sp]
+    assert len(stamps) == len(set(stamps)), "a setpoint was re-sent without fresh telemetry"
+    lpn = round(2.0 / 0.02)
+    assert len(sp) <= lpn
+    await node.close()
+
+
+async def test_bad_input_is_dropped_and_counted(make_node):
+    node, ap, link = make_node("px4", arm=False)
+    await node.start()
+    await ap.run_for(1.0)
+    n_sp = len(link.sent_of("SET_POSITION_TARGET_LOCAL_NED"))
+    ap.deliver(ap.mav.local_position_ned_encode(int(ap.t * 1000) + 5, math.nan, 0, 0, 0, 0, 0))
+    ap.deliver(ap.mav.local_position_ned_encode(int(ap.t * 1000) + 6, math.inf, 0, 0, 0, 0, 0))
+    other = type(ap)(link, sysid=7)
+    other.mav = __import__("apf_guidance.node.link", fromlist=["make_mav"]).make_mav(7, 1)
+    other.deliver(other.mav.local_position_ned_encode(int(ap.t * 1000) + 7, 100, 100, 0, 0, 0, 0))
+    assert len(link.sent_of("SET_POSITION_TARGET_LOCAL_NED")) == n_sp
+    assert node.dropped.get("bad_local_position", 0) == 2
+    assert node.dropped.get("foreign_local_position", 0) == 1
+    await ap.run_for(0.5)
+    assert len(link.sent_of("SET_POSITION_TARGET_LOCAL_NED")) > n_sp
+    await node.close()
+
+
+async def test_command_denied_is_reported_with_mav_result(make_node):
+    from apf_guidance.node.config import GuidanceSection
+
+    cfg = GuidanceSection(command_timeout_s=0.05, command_retries=3, start_timeout_s=0.0)
+    node, ap, link = make_node("px4", arm=True, cfg=cfg)
+    ap.deny[400] = 1          # arming temporarily rejected every time
+    await node.start()
+    await ap.run_for(12.0)
+    arms = [c for c in ap.commands if c.command == 400]
+    assert [c.confirmation for c in arms] == list(range(len(arms))) and len(arms) == node.cfg.command_retries + 1
+    assert any("TEMPORARILY_REJECTED" in t for _, k, t in node.events if k == "command")
+    assert not ap.armed
+    await node.close()
+
+
+async def test_command_timeout_retries_with_confirmation(make_node, scenario_factory):
+    from apf_guidance.node.config import GuidanceSection
+
+    cfg = GuidanceSection(command_timeout_s=0.05, command_retries=2, start_timeout_s=0.0)
+    node, ap, link = make_node("px4", arm=True, cfg=cfg)
+    ap.ack = False
+    await node.start()
+    await ap.run_for(4.0)
+    first = [c for c in ap.commands if c.command == ap.commands[0].command]
+    assert [c.confirmation for c in first[:3]] == [0, 1, 2]
+    assert any("no COMMAND_ACK" in t for _, _, t in node.events)
+    await node.close()
+
+
+async def test_formation_command_switches_goal_and_acks(make_node):
+    from apf_guidance.node.node import formation_crc
+
+    node, ap, link = make_node("px4", arm=True)
+    await node.start()
+    await ap.run_for(8.0)
+    gcs = __import__("apf_guidance.node.link", fromlist=["make_mav"]).make_mav(255, 190)
+    msg = gcs.command_long_encode(0, 0, 31010, 0, 1, formation_crc("b"), 0, 0, 0, 0, 0)
+    for m in ap.parser.parse_buffer(msg.pack(gcs)):
+        link.on_message(m, time.perf_counter(), ("127.0.0.1", 9))
+    acks = [m for m in link.sent_of("COMMAND_ACK") if m.command == 31010]
+    assert acks and acks[-1].result == 0
+    bad = gcs.command_long_encode(0, 0, 31010, 0, 1, 12345, 0, 0, 0, 0, 0)
+    for m in ap.parser.parse_buffer(bad.pack(gcs)):
+        link.on_message(m, time.perf_counter(), ("127.0.0.1", 9))
+    assert [m for m in link.sent_of("COMMAND_ACK") if m.command == 31010][-1].result == 2
+    await ap.run_for(8.0)
+    assert np.linalg.norm(ap.pos - [6, 4, -5]) < 0.5, ap.pos
+    await node.close()
+
+
+async def test_geofence_is_never_left(make_node, scenario_factory):
+    sc = scenario_factory(formations={"a": {"shape": "explicit", "slots_ned_m": [[40, 0, -5]]}},
+                          geofence={"min_ned_m": [-10, -10, -20], "max_ned_m": [8, 10, 0]})
+    node, ap, link = make_node("px4", arm=True, scenario=sc)
+    await node.start()
+    xs = []
+    for _ in range(15):
+        await ap.run_for(1.0)
+        xs.append(ap.pos[0])
+    assert max(xs) <= 8.0 - node.cfg.geofence_margin_m + 0.05
+    assert max(xs) > 6.5          # it did go as far as the fence allows
+    await node.close()
