@@ -1,0 +1,5 @@
+"""``python -m sim_autopilot``."""
+
+from .cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,194 @@
+"""ArduCopter flavour: numbered custom modes (GUIDED = 4), GUIDED targets only while armed and airborne,
+GUID_TIMEOUT for velocity/acceleration targets (then brake and hold), refusals answered FAILED.
+
+Behaviour follows ArduCopter as described in /work/shared/mavlink-facts.md (GCS_MAVLink_Copter.cpp,
+mode_guided.cpp, takeoff.cpp): NAV_TAKEOFF's param7 is the altitude above home in metres and works only
+armed, landed and in a takeoff-capable mode; targets in frames 1/7/8/9 with the allowed field mixes
+(pos, vel, acc, pos+vel, vel+acc, pos+vel+acc); any other mix, FORCE, a bad frame or a bad value makes
+the vehicle stop and hold (``mode_guided.init(true)``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .autopilot import (
+    ACC_BITS,
+    ACCEPTED,
+    FAILED,
+    FORCE_BIT,
+    POS_BITS,
+    SEV_CRITICAL,
+    SEV_INFO,
+    VEL_BITS,
+    YAW_BIT,
+    Autopilot,
+    Setpoint,
+    Target,
+    VehicleView,
+    rotate_yaw,
+)
+
+STABILIZE, ALT_HOLD, AUTO, GUIDED, LOITER, RTL, LAND, POSHOLD, BRAKE = 0, 2, 3, 4, 5, 6, 9, 16, 17
+MODE_NAMES = {STABILIZE: "STABILIZE", 1: "ACRO", ALT_HOLD: "ALT_HOLD", AUTO: "AUTO", GUIDED: "GUIDED",
+              LOITER: "LOITER", RTL: "RTL", 7: "CIRCLE", LAND: "LAND", 11: "DRIFT", 13: "SPORT", 14: "FLIP",
+              15: "AUTOTUNE", POSHOLD: "POSHOLD", BRAKE: "BRAKE", 18: "THROW", 19: "AVOID_ADSB",
+              20: "GUIDED_NOGPS", 21: "SMART_RTL"}
+_HOLDING = {STABILIZE, ALT_HOLD, LOITER, POSHOLD, BRAKE}  # no pilot input here: these hover in place
+_TAKEOFF_MODES = {GUIDED, LOITER, ALT_HOLD, POSHOLD}
+_ARMABLE = {STABILIZE, ALT_HOLD, GUIDED, LOITER, POSHOLD, BRAKE, 1, 13}
+
+
+class ArduPilotAutopilot(Autopilot):
+    flavor = "ardupilot"
+    reject = FAILED
+    mav_autopilot = 3  # MAV_AUTOPILOT_ARDUPILOTMEGA
+
+    def __init__(self, sysid: int, **kw) -> None:
+        super().__init__(sysid, **kw)
+        self.custom_mode = STABILIZE
+        self.params = {"SYSID_THISMAV": float(sysid), "GUID_TIMEOUT": 3.0, "DISARM_DELAY": 10.0,
+                       "WPNAV_SPEED_UP": 250.0, "LAND_SPEED": 50.0, "RTL_ALT": 1500.0,
+                       "WPNAV_SPEED": self.v_max_mps * 100.0, "WPNAV_ACCEL": self.a_max_mps2 * 100.0,
+                       "FS_GCS_ENABLE": 0.0}
+        self.last_sp_s = -math.inf
+        self.sp_kind = "none"  # none | pos | vel | acc: what the last accepted target commands
+
+    def heartbeat(self) -> tuple[int, int, int, int, int]:
+        base = 1 | 16 | 64  # CUSTOM | STABILIZE | MANUAL_INPUT
+        if self.custom_mode in (GUIDED, AUTO, RTL, LAND, LOITER, POSHOLD, BRAKE):
+            base |= 8
+        if self.armed:
+            base |= 128
+        landed = self._last_view is None or self._last_view.on_ground
+        status = 5 if self.failsafe else (3 if landed else 4)  # CRITICAL / STANDBY / ACTIVE
+        return 2, self.mav_autopilot, base, self.custom_mode, status
+
+    def mode_name(self) -> str:
+        return MODE_NAMES.get(self.custom_mode, str(self.custom_mode))
+
+    # ------------------------------------------------------------------ modes
+    def _enter(self, mode: int, t_s: float, view: VehicleView) -> int:
+        if mode not in MODE_NAMES:
+            return FAILED
+        if mode == AUTO:
+            self.text(SEV_CRITICAL, "Mode change to AUTO failed: no mission")
+            return FAILED
+        if mode not in _HOLDING | {GUIDED, LAND, RTL}:
+            self.text(SEV_CRITICAL, f"Mode change to {MODE_NAMES[mode]} failed: not supported by the emulator")
+            return FAILED
+        if mode != self.custom_mode:
+            self.event("mode", f"mode {self.mode_name()} -> {MODE_NAMES[mode]}")
+        self.custom_mode = mode
+        self.failsafe = False
+        self.sp_kind = "none"
+        if not self.armed:
+            return ACCEPTED
+        if mode == LAND:
+            self._start_land(view, self.params["LAND_SPEED"] / 100.0)
+        elif mode == RTL:
+            self._start_rtl(view, self.params["RTL_ALT"] / 100.0)
+        elif view.on_ground:
+            self._hold_here(view)
+        else:
+            self._hold_here(view)
+        return ACCEPTED
+
+    def set_mode_command(self, base_mode: int, p2: float, p3: float, t_s: float, view: VehicleView) -> int:
+        if not base_mode & 1 or not 0 <= p2 < 256:
+            return FAILED
+        return self._enter(int(p2), t_s, view)
+
+    def set_mode_message(self, base_mode: int, custom_mode: int, t_s: float, view: VehicleView) -> int:
+        if not base_mode & 1:
+            return FAILED
+        return self._enter(int(custom_mode), t_s, view)
+
+    # ------------------------------------------------------------------ arming and flight commands
+    def _arm_denied(self, view: VehicleView) -> str | None:
+        if self.custom_mode not in _ARMABLE:
+            return f"Mode not armable ({self.mode_name()})"
+        return None
+
+    def _disarm_delay_s(self, landed_after_flight: bool) -> float:
+        if landed_after_flight and self.custom_mode == LAND:
+            return 1.0
+        return self.params["DISARM_DELAY"]
+
+    def takeoff(self, alt_param: float, t_s: float, view: VehicleView) -> int:
+        if not self.armed:
+            self.text(SEV_CRITICAL, "Takeoff failed: not armed")
+            return FAILED
+        if not view.on_ground or self.activity == "takeoff":
+            return FAILED
+        if self.custom_mode not in _TAKEOFF_MODES:
+            self.text(SEV_CRITICAL, f"Takeoff failed: not supported in {self.mode_name()}")
+            return FAILED
+        if not math.isfinite(alt_param) or alt_param <= -float(view.pos_ned_m[2]) or alt_param > 1000.0:
+            return FAILED
+        self._start_takeoff(view, float(alt_param), self.params["WPNAV_SPEED_UP"] / 100.0)
+        self.sp_kind = "none"
+        return ACCEPTED
+
+    def land(self, t_s: float, view: VehicleView) -> int:
+        return self._enter(LAND, t_s, view)
+
+    def rtl(self, t_s: float, view: VehicleView) -> int:
+        return self._enter(RTL, t_s, view)
+
+    def _rtl_arrived(self, t_s: float, view: VehicleView) -> None:
+        self.event("mode", "RTL: over home, landing")
+        self._start_land(view, self.params["LAND_SPEED"] / 100.0)
+
+    def _tick_flavor(self, t_s: float, view: VehicleView) -> None:
+        if (self.custom_mode == GUIDED and self.activity == "external" and self.sp_kind in ("vel", "acc")
+                and t_s - self.last_sp_s > self.params["GUID_TIMEOUT"]):
+            self.event("guided_timeout", "GUID_TIMEOUT: no target, braking to hold")
+            self.text(SEV_INFO, "Guided: target timeout, holding position")
+            self.sp_kind = "none"
+            self._hold_here(view)
+
+    # ------------------------------------------------------------------ guided targets
+    def _stop_and_hold(self, view: VehicleView, why: str) -> str:
+        self.sp_kind = "none"
+        self._hold_here(view)
+        return why
+
+    def setpoint(self, sp: Setpoint, t_s: float, view: VehicleView) -> str | None:
+        if self.custom_mode != GUIDED:
+            return "ignored: not in GUIDED"
+        if not self.armed or view.on_ground:
+            return "ignored: disarmed or landed"
+        m = sp.type_mask
+        if sp.frame not in (1, 7, 8, 9):
+            return self._stop_and_hold(view, "unsupported frame (stopping)")
+        pos_on, vel_on, acc_on = not (m & POS_BITS), not (m & VEL_BITS), not (m & ACC_BITS)
+        if acc_on and m & FORCE_BIT:
+            return self._stop_and_hold(view, "force setpoints unsupported (stopping)")
+        if not ((pos_on and vel_on) or (vel_on and not pos_on) or (acc_on and not pos_on and not vel_on)
+                or (pos_on and not vel_on and not acc_on)):
+            return self._stop_and_hold(view, "unsupported type_mask combination (stopping)")
+        pos, vel, acc = (np.asarray(x, float) for x in (sp.pos, sp.vel, sp.acc))
+        if vel_on and (not np.isfinite(vel).all() or np.abs(vel).max() > 1000.0):
+            return self._stop_and_hold(view, "bad velocity (stopping)")
+        body = sp.frame in (8, 9)
+        if body:
+            pos, vel, acc = rotate_yaw(pos, view.yaw_rad), rotate_yaw(vel, view.yaw_rad), rotate_yaw(acc, view.yaw_rad)
+        if sp.frame in (7, 8, 9):
+            pos = pos + view.pos_ned_m
+        nan = np.full(3, np.nan)
+        pos, vel, acc = (x if on else nan for x, on in ((pos, pos_on), (vel, vel_on), (acc, acc_on)))
+        self.sp_kind = "pos" if pos_on else ("vel" if vel_on else "acc")
+        self.last_sp_s = t_s
+        if self.activity != "external":
+            self.event("guided", f"guided {self.sp_kind} target")
+        self.activity = "external"
+        self.target = Target(tuple(pos.tolist()), tuple(vel.tolist()), tuple(acc.tolist()),
+                             speed_cap_mps=self.v_max_mps, idle=False)
+        if not (m & YAW_BIT):
+            self.yaw_target_rad = sp.yaw_rad
+        return None
+
+    yaw_target_rad = math.nan

@@ -1,0 +1,282 @@
+"""What every emulated flight stack shares: arming, auto-disarm, takeoff, land, hold, setpoint decoding.
+
+Pure logic (no sockets, no clock): the emulator feeds each :class:`Autopilot` the time (simulated seconds)
+and a :class:`VehicleView` of the vehicle in its own local NED frame (its EKF origin, z down), and reads
+back a :class:`Target` for the physics plus an ``outbox`` of STATUSTEXTs and log events. The PX4 and
+ArduPilot flavours (``px4.py``, ``ardupilot.py``) subclass it and decide modes and results.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+NAN3 = (math.nan, math.nan, math.nan)
+
+# MAV_RESULT
+ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
+# MAV_SEVERITY
+SEV_CRITICAL, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 4, 5, 6
+# MAV_LANDED_STATE
+LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 1, 2, 3, 4
+# SET_POSITION_TARGET type_mask bits (set = ignore)
+POS_BITS, VEL_BITS, ACC_BITS, FORCE_BIT, YAW_BIT, YAW_RATE_BIT = 7, 56, 448, 512, 1024, 2048
+FORCE_SET_MAGIC = 21196.0  # MAV_CMD_COMPONENT_ARM_DISARM param2 that forces the action
+
+
+@dataclass(frozen=True)
+class VehicleView:
+    """The vehicle as its autopilot senses it: local NED about its EKF origin (z down)."""
+
+    pos_ned_m: np.ndarray
+    vel_ned_mps: np.ndarray
+    yaw_rad: float
+    on_ground: bool
+
+
+@dataclass(frozen=True)
+class Target:
+    """What the physics should fly, local NED; NaN components are not commanded."""
+
+    pos_ned_m: tuple[float, float, float] = NAN3
+    vel_ned_mps: tuple[float, float, float] = NAN3
+    acc_ned_mps2: tuple[float, float, float] = NAN3
+    speed_cap_mps: float = math.inf
+    idle: bool = True
+
+
+IDLE = Target()
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    """A SET_POSITION_TARGET_LOCAL_NED as received (raw fields; frame and mask not yet applied)."""
+
+    type_mask: int
+    frame: int
+    pos: tuple[float, float, float]
+    vel: tuple[float, float, float]
+    acc: tuple[float, float, float]
+    yaw_rad: float
+    yaw_rate_radps: float
+
+
+def rotate_yaw(xy: np.ndarray, yaw_rad: float) -> np.ndarray:
+    """Body (forward, right) to (north, east) by heading ``yaw_rad``; z unchanged."""
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    out = np.array(xy, dtype=float)
+    out[0], out[1] = c * xy[0] - s * xy[1], s * xy[0] + c * xy[1]
+    return out
+
+
+def used_axes(type_mask: int, first_bit: int) -> np.ndarray:
+    """(3,) bool: which of the three fields starting at ``first_bit`` (1, 8 or 64) the mask uses."""
+    return np.array([not (type_mask & (first_bit << k)) for k in range(3)])
+
+
+class Autopilot:
+    """Common state machine; flavours override the hooks named ``_*`` and the mode tables."""
+
+    flavor = "generic"
+    reject = TEMPORARILY_REJECTED  # result for a refused command
+    mav_autopilot = 0
+
+    def __init__(self, sysid: int, *, a_max_mps2: float, v_max_mps: float, home_alt_msl_m: float,
+                 failsafe_action: str = "hold") -> None:
+        self.sysid = sysid
+        self.a_max_mps2 = a_max_mps2
+        self.v_max_mps = v_max_mps
+        self.home_alt_msl_m = home_alt_msl_m
+        self.failsafe_action = failsafe_action
+        self.armed = False
+        self.custom_mode = 0
+        self.activity = "idle"  # idle | hold | takeoff | land | rtl | external (setpoints)
+        self.target = IDLE
+        self.takeoff_alt_m = 0.0
+        self.home_ned_m = np.zeros(3)
+        self.arm_time_s = 0.0
+        self.landed_since_s: float | None = 0.0
+        self.flew_since_arming = False
+        self.failsafe = False
+        self.outbox: list[tuple] = []  # ("text", severity, text) | ("event", kind, text)
+        self.params: dict[str, float] = {}
+        self._last_view: VehicleView | None = None
+
+    # ------------------------------------------------------------------ outputs
+    def text(self, severity: int, text: str) -> None:
+        self.outbox.append(("text", severity, text))
+
+    def event(self, kind: str, text: str) -> None:
+        self.outbox.append(("event", kind, text))
+
+    def landed_state(self) -> int:
+        if self._last_view is None or self._last_view.on_ground:
+            return LANDED_ON_GROUND
+        if self.activity == "takeoff":
+            return LANDED_TAKEOFF
+        if self.activity == "land":
+            return LANDED_LANDING
+        return LANDED_IN_AIR
+
+    def heartbeat(self) -> tuple[int, int, int, int, int]:
+        """(type, autopilot, base_mode, custom_mode, system_status)."""
+        raise NotImplementedError
+
+    def mode_name(self) -> str:
+        raise NotImplementedError
+
+    # ------------------------------------------------------------------ flight activities
+    def _hold_here(self, view: VehicleView) -> None:
+        """Brake to a stop and hold position (the stop point leads the position by v / kp)."""
+        self.activity = "hold"
+        if view.on_ground:
+            p = (float(view.pos_ned_m[0]), float(view.pos_ned_m[1]), 0.0)
+        else:
+            p = tuple(float(x) for x in view.pos_ned_m + view.vel_ned_mps)
+        self.target = Target(pos_ned_m=p, speed_cap_mps=self.v_max_mps, idle=not self.armed)
+
+    def _start_takeoff(self, view: VehicleView, alt_m: float, climb_mps: float) -> None:
+        self.activity = "takeoff"
+        self.takeoff_alt_m = alt_m
+        self.target = Target(pos_ned_m=(float(view.pos_ned_m[0]), float(view.pos_ned_m[1]), -alt_m),
+                             speed_cap_mps=min(climb_mps, self.v_max_mps), idle=False)
+        self.event("takeoff", f"takeoff to {alt_m:.1f} m")
+
+    def _start_land(self, view: VehicleView, descend_mps: float) -> None:
+        self.activity = "land"
+        self.target = Target(pos_ned_m=(float(view.pos_ned_m[0]), float(view.pos_ned_m[1]), math.nan),
+                             vel_ned_mps=(math.nan, math.nan, descend_mps),
+                             speed_cap_mps=self.v_max_mps, idle=not self.armed)
+        self.event("land", "landing")
+
+    def _start_rtl(self, view: VehicleView, alt_m: float) -> None:
+        self.activity = "rtl"
+        z = min(float(view.pos_ned_m[2]), -alt_m)
+        self.target = Target(pos_ned_m=(float(self.home_ned_m[0]), float(self.home_ned_m[1]), z),
+                             speed_cap_mps=self.v_max_mps, idle=not self.armed)
+        self.event("rtl", "returning to launch")
+
+    # ------------------------------------------------------------------ arming
+    def arm_disarm(self, arm: bool, force: bool, t_s: float, view: VehicleView) -> int:
+        if arm:
+            if self.armed:
+                return ACCEPTED
+            why = self._arm_denied(view)
+            if why:
+                self.text(SEV_CRITICAL, f"Arming denied: {why}")
+                return self.reject
+            self.armed = True
+            self.arm_time_s = t_s
+            self.flew_since_arming = not view.on_ground
+            self.landed_since_s = t_s if view.on_ground else None
+            self.home_ned_m = np.array([view.pos_ned_m[0], view.pos_ned_m[1], view.pos_ned_m[2]])
+            self.event("arm", "armed")
+            self.text(SEV_INFO, "Armed")
+            self._after_arm(t_s, view)
+            return ACCEPTED
+        if not self.armed:
+            return ACCEPTED
+        if not view.on_ground and not force:
+            self.text(SEV_CRITICAL, "Disarming denied: not landed")
+            return self.reject
+        self._disarm("commanded" + (" (forced)" if force else ""))
+        return ACCEPTED
+
+    def _disarm(self, why: str) -> None:
+        self.armed = False
+        self.activity = "idle"
+        self.target = IDLE
+        self.failsafe = False
+        self.event("disarm", f"disarmed: {why}")
+        self.text(SEV_INFO, f"Disarmed ({why})")
+
+    def _arm_denied(self, view: VehicleView) -> str | None:
+        return None
+
+    def _after_arm(self, t_s: float, view: VehicleView) -> None:
+        self._hold_here(view)
+
+    # ------------------------------------------------------------------ periodic
+    def tick(self, t_s: float, view: VehicleView) -> None:
+        """Advance timers and activities; call at a few tens of Hz of simulated time."""
+        self._last_view = view
+        if not self.armed:
+            return
+        if view.on_ground:
+            if self.landed_since_s is None:
+                self.landed_since_s = t_s
+                if self.flew_since_arming:
+                    self.event("landed", "landed")
+            delay = self._disarm_delay_s(landed_after_flight=self.flew_since_arming)
+            if self.activity not in ("takeoff",) and t_s - self.landed_since_s >= delay:
+                self._disarm("auto-disarm after landing" if self.flew_since_arming else "auto preflight disarming")
+                return
+        else:
+            self.landed_since_s = None
+            self.flew_since_arming = True
+        if self.activity == "takeoff" and abs(-view.pos_ned_m[2] - self.takeoff_alt_m) < 0.2:
+            self._takeoff_done(t_s, view)
+        elif self.activity == "rtl" and np.hypot(*(view.pos_ned_m[:2] - self.home_ned_m[:2])) < 0.5:
+            self._rtl_arrived(t_s, view)
+        self._tick_flavor(t_s, view)
+
+    def _disarm_delay_s(self, landed_after_flight: bool) -> float:
+        return 10.0
+
+    def _takeoff_done(self, t_s: float, view: VehicleView) -> None:
+        self._hold_here(view)
+
+    def _rtl_arrived(self, t_s: float, view: VehicleView) -> None:
+        raise NotImplementedError
+
+    def _tick_flavor(self, t_s: float, view: VehicleView) -> None:
+        pass
+
+    # ------------------------------------------------------------------ commands
+    def command(self, cmd: int, p: tuple[float, ...], t_s: float, view: VehicleView) -> int | None:
+        """A COMMAND_LONG/INT for this autopilot; the MAV_RESULT, or None if the emulator handles it."""
+        self._last_view = view
+        if cmd == 400:  # MAV_CMD_COMPONENT_ARM_DISARM
+            if not math.isfinite(p[0]) or p[0] not in (0.0, 1.0):
+                return DENIED
+            return self.arm_disarm(p[0] == 1.0, p[1] == FORCE_SET_MAGIC, t_s, view)
+        if cmd == 176:  # MAV_CMD_DO_SET_MODE
+            if not all(math.isfinite(x) for x in p[:3]):
+                return DENIED
+            return self.set_mode_command(int(p[0]), p[1], p[2], t_s, view)
+        if cmd == 22:  # MAV_CMD_NAV_TAKEOFF
+            return self.takeoff(p[6], t_s, view)
+        if cmd == 21:  # MAV_CMD_NAV_LAND
+            return self.land(t_s, view)
+        if cmd == 20:  # MAV_CMD_NAV_RETURN_TO_LAUNCH
+            return self.rtl(t_s, view)
+        return None
+
+    def set_mode_command(self, base_mode: int, p2: float, p3: float, t_s: float, view: VehicleView) -> int:
+        raise NotImplementedError
+
+    def set_mode_message(self, base_mode: int, custom_mode: int, t_s: float, view: VehicleView) -> int:
+        raise NotImplementedError
+
+    def takeoff(self, alt_param: float, t_s: float, view: VehicleView) -> int:
+        raise NotImplementedError
+
+    def land(self, t_s: float, view: VehicleView) -> int:
+        raise NotImplementedError
+
+    def rtl(self, t_s: float, view: VehicleView) -> int:
+        raise NotImplementedError
+
+    # ------------------------------------------------------------------ setpoints
+    def setpoint(self, sp: Setpoint, t_s: float, view: VehicleView) -> str | None:
+        """Handle a SET_POSITION_TARGET_LOCAL_NED; None if taken, else the reason it was dropped."""
+        raise NotImplementedError
+
+    def set_param(self, name: str, value: float) -> bool:
+        """Accept a PARAM_SET of a known parameter (value already finite)."""
+        if name not in self.params:
+            return False
+        self.params[name] = float(value)
+        return True

@@ -1,0 +1,258 @@
+"""PX4 flavour: custom modes packed as main (bits 16-23) and sub mode (bits 24-31), OFFBOARD entry checks,
+COM_OF_LOSS_T offboard-loss failsafe, COM_DISARM_PRFLT / COM_DISARM_LAND auto-disarm.
+
+Behaviour follows PX4 as described in /work/shared/mavlink-facts.md (commander, mavlink_receiver):
+refused commands answer TEMPORARILY_REJECTED; SET_POSITION_TARGET_LOCAL_NED is taken in frames
+LOCAL_NED (1) and BODY_NED (8) only, is always proof of life, and is flown only in OFFBOARD.
+NAV_TAKEOFF's param7 is an AMSL altitude (NaN: MIS_TAKEOFF_ALT above home), as on PX4.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .autopilot import (
+    ACC_BITS,
+    ACCEPTED,
+    FORCE_BIT,
+    POS_BITS,
+    SEV_CRITICAL,
+    SEV_INFO,
+    SEV_WARNING,
+    TEMPORARILY_REJECTED,
+    VEL_BITS,
+    YAW_BIT,
+    Autopilot,
+    Setpoint,
+    Target,
+    VehicleView,
+    rotate_yaw,
+    used_axes,
+)
+
+MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD, MAIN_STABILIZED = 1, 2, 3, 4, 5, 6, 7
+SUB_READY, SUB_TAKEOFF, SUB_LOITER, SUB_MISSION, SUB_RTL, SUB_LAND = 1, 2, 3, 4, 5, 6
+
+
+def pack_mode(main: int, sub: int = 0) -> int:
+    """PX4 custom_mode of a main and sub mode (e.g. OFFBOARD: 0x00060000)."""
+    return (main << 16) | (sub << 24)
+
+
+POSCTL = pack_mode(MAIN_POSCTL)
+ALTCTL = pack_mode(MAIN_ALTCTL)
+OFFBOARD = pack_mode(MAIN_OFFBOARD)
+AUTO_TAKEOFF = pack_mode(MAIN_AUTO, SUB_TAKEOFF)
+AUTO_LOITER = pack_mode(MAIN_AUTO, SUB_LOITER)
+AUTO_MISSION = pack_mode(MAIN_AUTO, SUB_MISSION)
+AUTO_RTL = pack_mode(MAIN_AUTO, SUB_RTL)
+AUTO_LAND = pack_mode(MAIN_AUTO, SUB_LAND)
+MODE_NAMES = {POSCTL: "POSCTL", ALTCTL: "ALTCTL", OFFBOARD: "OFFBOARD", AUTO_TAKEOFF: "AUTO.TAKEOFF",
+              AUTO_LOITER: "AUTO.LOITER", AUTO_MISSION: "AUTO.MISSION", AUTO_RTL: "AUTO.RTL",
+              AUTO_LAND: "AUTO.LAND", pack_mode(MAIN_MANUAL): "MANUAL", pack_mode(MAIN_STABILIZED): "STABILIZED",
+              pack_mode(MAIN_ACRO): "ACRO"}
+_NEEDS_RC = {pack_mode(MAIN_MANUAL), pack_mode(MAIN_STABILIZED), pack_mode(MAIN_ACRO)}
+
+STREAM_GAP_S = 0.5  # a setpoint gap longer than this (below 2 Hz) restarts the stream
+STREAM_WARMUP_S = 1.0  # "at least 2 Hz for about 1 s" before OFFBOARD may be entered
+
+
+class Px4Autopilot(Autopilot):
+    flavor = "px4"
+    reject = TEMPORARILY_REJECTED
+    mav_autopilot = 12  # MAV_AUTOPILOT_PX4
+
+    def __init__(self, sysid: int, **kw) -> None:
+        super().__init__(sysid, **kw)
+        self.custom_mode = AUTO_LOITER
+        self.params = {"MAV_SYS_ID": float(sysid), "COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 0.0 if self.failsafe_action == "hold" else 4.0,
+                       "COM_DISARM_PRFLT": 10.0, "COM_DISARM_LAND": 2.0, "MIS_TAKEOFF_ALT": 2.5,
+                       "MPC_TKO_SPEED": 1.5, "MPC_LAND_SPEED": 0.7, "RTL_RETURN_ALT": 30.0,
+                       "MPC_XY_VEL_MAX": self.v_max_mps, "MPC_ACC_HOR_MAX": self.a_max_mps2}
+        self.last_sp_s = -math.inf
+        self.stream_start_s = -math.inf
+        self.sp_target = Target()
+
+    # ------------------------------------------------------------------ reporting
+    def heartbeat(self) -> tuple[int, int, int, int, int]:
+        main = (self.custom_mode >> 16) & 0xFF
+        base = 1  # CUSTOM_MODE_ENABLED
+        if main in (MAIN_AUTO, MAIN_OFFBOARD):
+            base |= 4 | 8 | 16  # AUTO | GUIDED | STABILIZE
+        elif main == MAIN_POSCTL:
+            base |= 64 | 16 | 8
+        else:
+            base |= 64 | 16
+        if self.armed:
+            base |= 128
+        status = 4 if self.armed else 3  # ACTIVE / STANDBY
+        return 2, self.mav_autopilot, base, self.custom_mode, status
+
+    def mode_name(self) -> str:
+        return MODE_NAMES.get(self.custom_mode, f"0x{self.custom_mode:08x}")
+
+    def stream_ok(self, t_s: float) -> bool:
+        """The offboard signal is present and has lasted long enough to enter OFFBOARD."""
+        return t_s - self.last_sp_s <= STREAM_GAP_S and t_s - self.stream_start_s >= STREAM_WARMUP_S
+
+    # ------------------------------------------------------------------ modes
+    def _enter(self, mode: int, t_s: float, view: VehicleView) -> int:
+        if mode == OFFBOARD:
+            if not self.stream_ok(t_s):
+                self.text(SEV_CRITICAL, "Switching to Offboard is currently not available: no offboard signal")
+                return TEMPORARILY_REJECTED
+        elif mode in _NEEDS_RC:
+            self.text(SEV_CRITICAL, f"Switching to {MODE_NAMES[mode]} is currently not available: no RC")
+            return TEMPORARILY_REJECTED
+        elif mode == AUTO_MISSION:
+            self.text(SEV_CRITICAL, "Mission rejected: no mission uploaded")
+            return TEMPORARILY_REJECTED
+        elif mode not in MODE_NAMES:
+            return TEMPORARILY_REJECTED
+        if mode != self.custom_mode:
+            self.event("mode", f"mode {self.mode_name()} -> {MODE_NAMES[mode]}")
+        self.custom_mode = mode
+        self.failsafe = False
+        if not self.armed:
+            return ACCEPTED
+        if mode == OFFBOARD:
+            self.activity = "external"
+            self.target = self.sp_target
+        elif mode == AUTO_LAND:
+            self._start_land(view, self.params["MPC_LAND_SPEED"])
+        elif mode == AUTO_RTL:
+            self._start_rtl(view, self.params["RTL_RETURN_ALT"])
+        elif mode == AUTO_TAKEOFF:
+            self._start_takeoff(view, max(self.params["MIS_TAKEOFF_ALT"], -float(view.pos_ned_m[2])),
+                                self.params["MPC_TKO_SPEED"])
+        else:
+            self._hold_here(view)
+        return ACCEPTED
+
+    def set_mode_command(self, base_mode: int, p2: float, p3: float, t_s: float, view: VehicleView) -> int:
+        if not base_mode & 1:
+            return TEMPORARILY_REJECTED
+        main, sub = int(p2), int(p3)
+        if not (0 <= main <= 255 and 0 <= sub <= 255):
+            return TEMPORARILY_REJECTED
+        if main == MAIN_AUTO and sub == 0:
+            sub = SUB_LOITER
+        return self._enter(pack_mode(main, sub), t_s, view)
+
+    def set_mode_message(self, base_mode: int, custom_mode: int, t_s: float, view: VehicleView) -> int:
+        if not base_mode & 1:
+            return TEMPORARILY_REJECTED
+        main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+        if main == MAIN_AUTO and sub == 0:
+            sub = SUB_LOITER
+        return self._enter(pack_mode(main, sub), t_s, view)
+
+    # ------------------------------------------------------------------ arming and flight commands
+    def _arm_denied(self, view: VehicleView) -> str | None:
+        if self.custom_mode == OFFBOARD and not self.stream_ok(self._now):
+            return "no offboard signal"
+        if self.custom_mode in (AUTO_LAND, AUTO_RTL):
+            return f"arming not allowed in {self.mode_name()}"
+        return None
+
+    _now = 0.0
+
+    def arm_disarm(self, arm: bool, force: bool, t_s: float, view: VehicleView) -> int:
+        self._now = t_s
+        return super().arm_disarm(arm, force, t_s, view)
+
+    def _after_arm(self, t_s: float, view: VehicleView) -> None:
+        if self.custom_mode == OFFBOARD:
+            self.activity = "external"
+            self.target = self.sp_target
+        elif self.custom_mode == AUTO_TAKEOFF:
+            self._start_takeoff(view, self.params["MIS_TAKEOFF_ALT"], self.params["MPC_TKO_SPEED"])
+        else:
+            self._hold_here(view)
+
+    def _disarm_delay_s(self, landed_after_flight: bool) -> float:
+        return self.params["COM_DISARM_LAND"] if landed_after_flight else self.params["COM_DISARM_PRFLT"]
+
+    def takeoff(self, alt_param: float, t_s: float, view: VehicleView) -> int:
+        if not self.armed:
+            self.text(SEV_CRITICAL, "Takeoff denied: disarmed")
+            return TEMPORARILY_REJECTED
+        min_rel = self.params["MIS_TAKEOFF_ALT"]
+        if math.isfinite(alt_param):
+            rel = alt_param - self.home_alt_msl_m
+            if rel < min_rel:
+                self.text(SEV_WARNING, "Using minimum takeoff altitude")
+                rel = min_rel
+        else:
+            rel = min_rel
+        if rel > 1000.0:
+            return TEMPORARILY_REJECTED
+        if self.custom_mode != AUTO_TAKEOFF:
+            self.event("mode", f"mode {self.mode_name()} -> AUTO.TAKEOFF")
+        self.custom_mode = AUTO_TAKEOFF
+        self._start_takeoff(view, rel, self.params["MPC_TKO_SPEED"])
+        return ACCEPTED
+
+    def _takeoff_done(self, t_s: float, view: VehicleView) -> None:
+        self.event("mode", "mode AUTO.TAKEOFF -> AUTO.LOITER (takeoff complete)")
+        self.custom_mode = AUTO_LOITER
+        self._hold_here(view)
+
+    def land(self, t_s: float, view: VehicleView) -> int:
+        if not self.armed:
+            return TEMPORARILY_REJECTED
+        return self._enter(AUTO_LAND, t_s, view)
+
+    def rtl(self, t_s: float, view: VehicleView) -> int:
+        if not self.armed:
+            return TEMPORARILY_REJECTED
+        return self._enter(AUTO_RTL, t_s, view)
+
+    def _rtl_arrived(self, t_s: float, view: VehicleView) -> None:
+        self._start_land(view, self.params["MPC_LAND_SPEED"])
+
+    # ------------------------------------------------------------------ offboard
+    def _tick_flavor(self, t_s: float, view: VehicleView) -> None:
+        if self.custom_mode == OFFBOARD and t_s - self.last_sp_s > self.params["COM_OF_LOSS_T"]:
+            self.failsafe = True
+            if self.params["COM_OBL_RC_ACT"] == 4.0:
+                self.text(SEV_CRITICAL, "Failsafe activated: no offboard signal, landing")
+                self.event("failsafe", "offboard signal lost: land")
+                self.custom_mode = AUTO_LAND
+                self._start_land(view, self.params["MPC_LAND_SPEED"])
+            else:
+                self.text(SEV_CRITICAL, "Failsafe activated: no offboard signal, holding position")
+                self.event("failsafe", "offboard signal lost: hold position")
+                self.custom_mode = POSCTL
+                self._hold_here(view)
+
+    def setpoint(self, sp: Setpoint, t_s: float, view: VehicleView) -> str | None:
+        if sp.frame not in (1, 8):
+            return "unsupported frame"
+        m = sp.type_mask
+        use_p, use_v, use_a = used_axes(m, 1), used_axes(m, 8), used_axes(m, 64)
+        if (m & (POS_BITS | VEL_BITS | ACC_BITS)) == POS_BITS | VEL_BITS | ACC_BITS:
+            return "no position, velocity or acceleration"
+        if use_a.any() and m & FORCE_BIT:
+            return "force setpoints unsupported"
+        pos, vel, acc = (np.where(u, np.asarray(x, float), np.nan) for u, x in ((use_p, sp.pos), (use_v, sp.vel), (use_a, sp.acc)))
+        if sp.frame == 8:  # BODY_NED: rotate vel/acc by heading; position is not used
+            pos = np.full(3, np.nan)
+            vel, acc = rotate_yaw(vel, view.yaw_rad), rotate_yaw(acc, view.yaw_rad)
+        if t_s - self.last_sp_s > STREAM_GAP_S:
+            self.stream_start_s = t_s
+        self.last_sp_s = t_s
+        self.sp_target = Target(tuple(pos.tolist()), tuple(vel.tolist()), tuple(acc.tolist()),
+                                speed_cap_mps=self.v_max_mps, idle=False)
+        if not (m & YAW_BIT):
+            self.yaw_target_rad = sp.yaw_rad
+        if self.custom_mode == OFFBOARD and self.armed:
+            if self.activity != "external":
+                self.text(SEV_INFO, "Offboard control resumed")
+            self.activity = "external"
+            self.target = self.sp_target
+        return None
+
+    yaw_target_rad = math.nan

@@ -1,0 +1,132 @@
+"""Test helpers for clients of the emulator: free UDP ports, a plain pymavlink client, simulated-time waits.
+
+Used by tests/sim_autopilot; handy for any test that drives an in-process :class:`Emulator`.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import socket
+import threading
+import time
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink import mavutil  # noqa: E402
+
+from .emulator import Emulator  # noqa: E402
+
+M = mavutil.mavlink
+
+
+def free_base_port(n_ports: int = 12) -> int:
+    """A base port B with B..B+n_ports free on 127.0.0.1 (UDP), from a random probe."""
+    for _ in range(200):
+        base = random.randrange(20000, 60000 - n_ports)
+        socks = []
+        try:
+            for k in range(n_ports):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", base + k))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free port range")
+
+
+class Client:
+    """A plain pymavlink client on 127.0.0.1:port (udpin: it answers the vehicle's source address)."""
+
+    def __init__(self, port: int, sysid: int = 1, source_system: int = 245, key: bytes | None = None) -> None:
+        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=source_system,
+                                               source_component=190, dialect="ardupilotmega")
+        self.sysid = sysid
+        self.lock = threading.Lock()
+        self._stream: threading.Thread | None = None
+        self._stop = threading.Event()
+        if key is not None:
+            self.conn.setup_signing(key, sign_outgoing=True)
+        self.hb = self.wait("HEARTBEAT", timeout=10)
+
+    @property
+    def mav(self):
+        return self.conn.mav
+
+    def close(self) -> None:
+        self.stop_stream()
+        self.conn.close()
+
+    def wait(self, mtype, cond=None, timeout: float = 5.0):
+        """The next message of ``mtype`` from our vehicle satisfying ``cond``; AssertionError on timeout."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            m = self.conn.recv_match(type=mtype, blocking=True, timeout=0.2)
+            if m is None or m.get_srcSystem() != self.sysid:
+                continue
+            if cond is None or cond(m):
+                return m
+        raise AssertionError(f"no {mtype} from sysid {self.sysid} within {timeout}s")
+
+    def drain(self) -> None:
+        while self.conn.recv_match(blocking=False) is not None:
+            pass
+
+    def send(self, msg) -> None:
+        with self.lock:
+            self.conn.mav.send(msg)
+
+    def command(self, cmd: int, *params: float, timeout: float = 5.0) -> int:
+        p = list(params) + [0.0] * (7 - len(params))
+        self.drain()
+        self.send(M.MAVLink_command_long_message(self.sysid, 1, cmd, 0, *p))
+        return self.wait("COMMAND_ACK", lambda a: a.command == cmd, timeout).result
+
+    def set_mode(self, base_mode: int, custom_mode: int) -> int:
+        self.drain()
+        self.send(M.MAVLink_set_mode_message(self.sysid, base_mode, custom_mode))
+        return self.wait("COMMAND_ACK", lambda a: a.command == 11).result
+
+    def setpoint(self, type_mask: int, pos=(0, 0, 0), vel=(0, 0, 0), acc=(0, 0, 0), frame: int = 1,
+                 target: int | None = None, yaw: float = 0.0) -> None:
+        self.send(M.MAVLink_set_position_target_local_ned_message(
+            0, self.sysid if target is None else target, 1, frame, type_mask, *pos, *vel, *acc, yaw, 0.0))
+
+    def start_stream(self, period_s: float, make) -> None:
+        """Send ``make()`` (args of ``setpoint``) every ``period_s`` real seconds in a thread."""
+        self.stop_stream()
+        self._stop.clear()
+
+        def run():
+            while not self._stop.is_set():
+                kw = make()
+                self.setpoint(**kw)
+                time.sleep(period_s)
+
+        self._stream = threading.Thread(target=run, daemon=True)
+        self._stream.start()
+
+    def stop_stream(self) -> None:
+        self._stop.set()
+        if self._stream is not None:
+            self._stream.join(2)
+            self._stream = None
+
+    def lpn(self, timeout: float = 5.0):
+        return self.wait("LOCAL_POSITION_NED", timeout=timeout)
+
+
+def sim_wait(emu: Emulator, sim_s: float, timeout: float = 30.0) -> None:
+    """Block until ``sim_s`` more simulated seconds have passed."""
+    end_t = emu.t_s + sim_s
+    deadline = time.monotonic() + timeout
+    while emu.t_s < end_t:
+        if time.monotonic() > deadline:
+            raise AssertionError("emulator did not advance")
+        time.sleep(0.005)
+
+
