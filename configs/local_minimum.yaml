@@ -3,9 +3,9 @@
 #
 # Why this is a TRUE local minimum (spec, "Note on local minima"): a single obstacle exactly between a
 # UAV and its goal is only a saddle in 3D. Here UAV5's goal lies INSIDE the influence zone of an obstacle:
-# the sphere's surface is 1.0 m beyond the goal (clearance 1.0 m < rho0 = 2 m), off-axis by 0.4 m. With
-# the traditional APF (P = 1) the repulsion at the goal is K_rep (1/1 - 1/2)/1^2 = 60 N against zero
-# attraction, so the field has its minimum about 0.6 m short of the goal, outside the 0.3 m arrival
+# the sphere's surface is 0.73 m beyond the goal (clearance 0.73 m < rho0 = 2 m), off-axis by 0.3 m. With
+# the traditional APF (P = 1) the repulsion at the goal is K_rep (1/0.73 - 1/2)/0.73^2 = 196 N against zero
+# attraction, so the field has its minimum about 0.8 m short of the goal, far outside the 0.3 m arrival
 # tolerance: UAV5 stops there for ever. The improved factor P -> 0 at the goal removes the repulsion there
 # and UAV5 arrives. The other eight UAVs fly in parallel to free goals, 4 m apart (> rho0, no interaction).
 #
@@ -13,7 +13,7 @@
 #   see docs/science.md for the commands (tests/configs/test_scenarios.py checks both).
 # Local NED, metres, z down: altitude 10 m is down = -10.
 name: local_minimum
-description: Parallel flight; UAV5's goal is 1 m from an obstacle's surface (inside rho0), a true trap for the traditional APF.
+description: Parallel flight; UAV5's goal is 0.73 m from an obstacle's surface (inside rho0), a true trap for the traditional APF.
 run:
   duration_s: 40
   arrival_tolerance_m: 0.3
@@ -32,9 +32,9 @@ formations:
 schedule:
   - formation: line
 obstacles:
-  # UAV5's goal is [30, 0, -10]; the sphere centre is 2.0 m beyond it (north) and 0.4 m east, so the
-  # surface clearance at the goal is sqrt(2.0^2 + 0.4^2) - 1.0 = 1.04 m.
-  - {kind: sphere, center_ned_m: [32.0, 0.4, -10], radius_m: 1.0}
+  # UAV5's goal is [30, 0, -10]; the sphere centre is 1.7 m beyond it (north) and 0.3 m east, so the
+  # surface clearance at the goal is sqrt(1.7^2 + 0.3^2) - 1.0 = 0.73 m.
+  - {kind: sphere, center_ned_m: [31.7, 0.3, -10], radius_m: 1.0}
 geofence:
   min_ned_m: [-10, -25, -30]
   max_ned_m: [50, 25, 0]

@@ -1,0 +1,102 @@
+"""Speed of the field core (prints numbers; nothing here is a timed test).
+
+(a) configs/hundred_uavs.yaml, 1,500 steps (30 s of flight) offline, with and without recording;
+(b) one ``field.accelerations`` call for N = 9, 100, 1,000, 10,000 UAVs (3 m lattice jittered by 0.3 m at
+    10 m altitude, up to three layers, the seven obstacles of hundred_uavs.yaml and two threats inside the cluster);
+(c) the slow per-pair reference (``apf_guidance.reference``) on the same inputs, side by side: the speed
+    ratio and the max abs difference of the accelerations (raw and limited).
+
+Medians of ``--repeats`` runs, wall clock (time.perf_counter), single process.
+
+    python tools/bench_field.py                 # about a minute
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import sys
+import time
+from functools import partial
+from pathlib import Path
+
+import numpy as np
+
+from apf_guidance.field import accelerations
+from apf_guidance.obstacles import Spheres
+from apf_guidance.reference import reference_accelerations
+from apf_guidance.rollout import rollout
+from apf_guidance.scenario import load_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def median_time(fn, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def cluster_inputs(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray, Spheres]:
+    """N UAVs on a jittered 3 m lattice (square in NE, up to 3 layers), moving, goals 40 m north."""
+    rng = np.random.default_rng([seed, n])
+    layers = 1 if n < 100 else 3
+    side = int(np.ceil(np.sqrt(n / layers)))
+    k = np.arange(n)
+    pos = np.column_stack([(k % side) * 3.0 - side * 1.5 + 20.0, (k // side % side) * 3.0 - side * 1.5,
+                           -10.0 - 3.0 * (k // (side * side))]) + rng.normal(0, 0.3, (n, 3))
+    vel = rng.normal(0, 1.0, (n, 3))
+    goal = pos + np.array([40.0, 0.0, 0.0])
+    # Two threats in the middle of lattice cells (between UAVs), inside everybody's rho0 around them.
+    threats = Spheres(pos[rng.choice(n, 2, replace=n < 2)] + [1.5, 1.5, 0.0], [0.5, 0.5])
+    return pos, vel, goal, threats
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--sizes", type=int, nargs="+", default=[9, 100, 1000, 10000])
+    ap.add_argument("--reference-max-n", type=int, default=1000, help="skip the slow reference above this N")
+    args = ap.parse_args(argv)
+    print(f"python {platform.python_version()}, numpy {np.__version__}, {os.cpu_count()} CPUs, "
+          f"OPENBLAS_CORETYPE={os.environ.get('OPENBLAS_CORETYPE', '(unset)')}; medians of {args.repeats}")
+
+    sc = load_scenario(ROOT / "configs" / "hundred_uavs.yaml")
+    rollout(sc, steps=50, record=False)                                   # warm-up
+    for record in (False, True):
+        t = median_time(partial(rollout, sc, steps=1500, record=record), args.repeats)
+        print(f"(a) hundred_uavs, 100 UAVs x 1500 steps, record={record}: {t:.3f} s wall "
+              f"({t / 1500 * 1e3:.3f} ms/step)")
+
+    print("(b,c) one field step (field.accelerations) vs the per-pair reference")
+    print(f"{'N':>7s} {'field_ms':>9s} {'reference_ms':>13s} {'ratio':>7s} {'max|d raw|':>11s} {'max|d cmd|':>11s}"
+          f" {'max|raw|':>9s} {'rel':>8s}")
+    for n in args.sizes:
+        pos, vel, goal, thr = cluster_inputs(n)
+        step = partial(accelerations, pos, vel, goal, sc.params, sc.obstacles, thr)
+        ref = partial(reference_accelerations, pos, vel, goal, sc.params, sc.obstacles, thr)
+        step()
+        reps = args.repeats * (20 if n <= 1000 else 3)
+        t_field = median_time(step, reps)
+        line = f"{n:7d} {t_field * 1e3:9.3f}"
+        if n <= args.reference_max_n:
+            ref_reps = max(1, args.repeats if n <= 100 else 1)
+            t_ref = median_time(ref, ref_reps)
+            raw, cmd = ref()
+            out = step()
+            line += (f" {t_ref * 1e3:13.2f} {t_ref / t_field:7.0f} {np.abs(out.accel_raw_mps2 - raw).max():11.2e}"
+                     f" {np.abs(out.accel_mps2 - cmd).max():11.2e} {np.abs(raw).max():9.1f}"
+                     f" {np.abs(out.accel_raw_mps2 - raw).max() / np.abs(raw).max():8.1e}")
+        else:
+            line += f" {'(skipped)':>13s}"
+        print(line)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
