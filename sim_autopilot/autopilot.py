@@ -226,7 +226,11 @@ class Autopilot:
         return 10.0
 
     def _takeoff_done(self, t_s: float, view: VehicleView) -> None:
-        self._hold_here(view)
+        self._hold_at_takeoff_target()
+
+    def _hold_at_takeoff_target(self) -> None:
+        self.activity = "hold"
+        self.target = Target(pos_ned_m=self.target.pos_ned_m, speed_cap_mps=self.v_max_mps, idle=not self.armed)
 
     def _rtl_arrived(self, t_s: float, view: VehicleView) -> None:
         raise NotImplementedError

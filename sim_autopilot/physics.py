@@ -25,7 +25,7 @@ class Gains:
     """Internal position/velocity controller: v_des = kp (p* - p) + v*, a = kv (v_des - v) + a*."""
 
     kp_pos_per_s: float = 1.0
-    kv_vel_per_s: float = 2.5
+    kv_vel_per_s: float = 4.0  # = 4 kp: critically damped cascade
 
 
 @dataclass(frozen=True)

@@ -198,7 +198,7 @@ class Px4Autopilot(Autopilot):
     def _takeoff_done(self, t_s: float, view: VehicleView) -> None:
         self.event("mode", "mode AUTO.TAKEOFF -> AUTO.LOITER (takeoff complete)")
         self.custom_mode = AUTO_LOITER
-        self._hold_here(view)
+        self._hold_at_takeoff_target()
 
     def land(self, t_s: float, view: VehicleView) -> int:
         if not self.armed:
