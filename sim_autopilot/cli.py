@@ -141,7 +141,7 @@ def open_truth_log(cfg: EmulatorConfig, emu):
         return None
     meta = {"flavor": cfg.flavor, "speedup": str(cfg.speedup), "origins": cfg.origins,
             "sysids": ",".join(str(v.sysid) for v in emu.vehicles), "config": cfg.model_dump_json()}
-    writer = RunLogWriter(cfg.log_path, source="sim_autopilot", metadata=meta)
+    writer = RunLogWriter(cfg.log_path, source="emulator", metadata=meta)
     writer.__enter__()
     if emu.scenario is not None:
         writer.scenario(emu.scenario)
