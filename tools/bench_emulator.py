@@ -1,0 +1,132 @@
+"""Benchmark the emulator: N vehicles in one process, LOCAL_POSITION_NED at 50 Hz each, neighbour relay,
+and 50 Hz acceleration setpoints in from one load-generator process; prints CPU use and achieved rates.
+
+    python tools/bench_emulator.py --n 100 --seconds 20 [--relay-rate 10] [--no-relay-batch]
+
+Numbers, not assertions: the emulator runs in a subprocess (its CPU time is measured from /proc), the
+load generator in this process (one socket per vehicle, udpin on BASE+S, like N guidance nodes).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import selectors
+import socket
+import subprocess
+import sys
+import time
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+
+def _free_base(n: int) -> int:
+    import random
+
+    for _ in range(100):
+        base = random.randrange(20000, 60000 - n - 2)
+        socks = []
+        try:
+            for k in range(n + 1):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", base + k))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise SystemExit("no free ports")
+
+
+def _cpu_s(pid: int) -> float:
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=100)
+    ap.add_argument("--seconds", type=float, default=20.0)
+    ap.add_argument("--relay-rate", type=float, default=10.0)
+    ap.add_argument("--no-relay-batch", action="store_true")
+    ap.add_argument("--setpoint-rate", type=float, default=50.0)
+    args = ap.parse_args()
+    n = args.n
+    base = _free_base(n)
+    cmd = [sys.executable, "-m", "sim_autopilot", "--n", str(n), "--base-port", str(base), "--vehicle-port-base", "0",
+           "--relay-rate", str(args.relay_rate), "--stats-interval", "0"]
+    if args.no_relay_batch:
+        cmd.append("--no-relay-batch")
+    sel = selectors.DefaultSelector()
+    socks = {}
+    for s in range(1, n + 1):
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        sock.bind(("127.0.0.1", base + s))
+        sock.setblocking(False)
+        sel.register(sock, selectors.EVENT_READ, s)
+        socks[s] = sock
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
+    enc = mavlink.MAVLink(None, 245, 190)
+    packets = {s: mavlink.MAVLink_set_position_target_local_ned_message(0, s, 1, 1, 3135, 0, 0, 0, 0, 0, 0, 0, 0, 0,
+                                                                         0, 0).pack(enc) for s in socks}
+    addr: dict[int, tuple] = {}
+    lpn = relay = other = 0
+    warm_s = 3.0
+    t_start = time.monotonic()
+    cpu0 = None
+    next_sp = t_start
+    period = 1.0 / args.setpoint_rate
+    sent_sp = 0
+    try:
+        while True:
+            now = time.monotonic()
+            if cpu0 is None and now - t_start >= warm_s:
+                cpu0, t0, lpn, relay, other, sent_sp = _cpu_s(proc.pid), now, 0, 0, 0, 0
+            if cpu0 is not None and now - t0 >= args.seconds:
+                break
+            if now >= next_sp:
+                next_sp += period
+                for s, a in addr.items():
+                    socks[s].sendto(packets[s], a)
+                    sent_sp += 1
+            for key, _ in sel.select(timeout=max(0.0, min(next_sp - time.monotonic(), 0.01))):
+                sock = key.fileobj
+                while True:
+                    try:
+                        data, a = sock.recvfrom(65536)
+                    except BlockingIOError:
+                        break
+                    addr.setdefault(key.data, a)
+                    i, end = 0, len(data)
+                    while i + 12 <= end and data[i] == 0xFD:  # cheap MAVLink 2 framing: count, don't decode
+                        msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+                        if msgid == 32:
+                            lpn += 1
+                        elif msgid == 33 and data[i + 5] != key.data:
+                            relay += 1
+                        else:
+                            other += 1
+                        i += 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
+        elapsed = time.monotonic() - t0
+        cpu = _cpu_s(proc.pid) - cpu0
+    finally:
+        proc.terminate()
+        err = proc.communicate(timeout=20)[1]
+    stats = [line for line in err.splitlines() if line.startswith("sim_autopilot t=")]
+    print(f"vehicles {n}, relay {args.relay_rate:g} Hz {'unbatched' if args.no_relay_batch else 'batched'}, "
+          f"window {elapsed:.1f} s")
+    print(f"emulator CPU: {100 * cpu / elapsed:.0f}% of one core")
+    print(f"LOCAL_POSITION_NED received: {lpn / elapsed / n:.1f} Hz per vehicle (target 50)")
+    print(f"neighbour GLOBAL_POSITION_INT received: {relay / elapsed / n:.0f} msgs/s per vehicle "
+          f"(target {args.relay_rate * (n - 1):.0f})")
+    if stats:
+        print("emulator:", stats[-1])
+    print(f"setpoints sent: {sent_sp / elapsed / n:.1f} Hz per vehicle; other messages {other / elapsed:.0f}/s")
+
+
+if __name__ == "__main__":
+    main()
