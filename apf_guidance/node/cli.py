@@ -140,7 +140,14 @@ async def run_nodes(args: argparse.Namespace, sysids: list[int], scenario, cfg: 
                 writer.scenario(scenario)
                 writers.append(writer)
             link = open_link(sid, args.compid, url, args.baud)
-            nodes.append(GuidanceNode(settings, scenario, cfg, link, traffic=shared, traffic_owner=(k == 0 or not many),
+            if many and k > 0 and hasattr(link, "skip_ids"):
+                # only node 0 (and node 1 for node 0's vehicle) decodes the swarm traffic
+                link.skip_ids = frozenset({33, 246})
+                link.keep_src = frozenset(sysids[:1]) if k == 1 else frozenset()
+            # one shared picture of the swarm: node 0 feeds it with everything it hears, node 1 adds
+            # node 0's own vehicle (which node 0 never hears as a neighbour)
+            nodes.append(GuidanceNode(settings, scenario, cfg, link, traffic=shared, traffic_owner=(k == 0),
+                                      traffic_sources=frozenset(sysids[:1]) if k == 1 else frozenset(),
                                       log_writer=writer))
         for n in nodes:
             await n.start()

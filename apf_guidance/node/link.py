@@ -91,6 +91,32 @@ class _Proto(asyncio.DatagramProtocol):
         self.link.stats.tx_errors += 1
 
 
+def skip_frames(data: bytes, skip_ids: frozenset[int], keep_src: frozenset[int]) -> bytes:
+    """``data`` without the MAVLink frames whose message id is in ``skip_ids`` (unless their source
+    system is in ``keep_src``), found from the headers alone (no decode, no CRC): the many-vehicle
+    process uses it so that only one node decodes the swarm traffic. Anything that does not look like
+    a whole frame is kept for the parser (which counts it if it is bad)."""
+    out = []
+    i, n = 0, len(data)
+    while i < n:
+        stx = data[i]
+        if stx == 0xFD and i + 10 <= n:
+            flen = 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
+            mid = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
+            src = data[i + 5]
+        elif stx == 0xFE and i + 6 <= n:
+            flen = 8 + data[i + 1]
+            mid, src = data[i + 5], data[i + 3]
+        else:
+            return data if i == 0 else b"".join(out) + data[i:]
+        if i + flen > n:
+            return b"".join(out) + data[i:]
+        if mid not in skip_ids or src in keep_src:
+            out.append(data[i:i + flen])
+        i += flen
+    return b"".join(out)
+
+
 class UdpServerLink(Link):
     """Listen on ``host:port``; talk back to the own autopilot's address."""
 
@@ -98,6 +124,8 @@ class UdpServerLink(Link):
         super().__init__(sysid, compid)
         self.host, self.port = host, port
         self.peer: Any = None
+        self.skip_ids: frozenset[int] = frozenset()     # see skip_frames
+        self.keep_src: frozenset[int] = frozenset()
         self._parser = make_mav(sysid, compid)
         self._transport: asyncio.DatagramTransport | None = None
         self._on_message: OnMessage | None = None
@@ -112,6 +140,10 @@ class UdpServerLink(Link):
         st = self.stats
         st.rx_datagrams += 1
         st.rx_bytes += len(data)
+        if self.skip_ids:
+            data = skip_frames(data, self.skip_ids, self.keep_src)
+            if not data:
+                return
         try:
             msgs = self._parser.parse_buffer(data)
         except Exception:               # robust parsing should not raise; never let it kill the loop

@@ -101,11 +101,14 @@ class TickStats:
 
 
 class GuidanceNode:
-    """One vehicle's guidance. ``traffic`` may be shared by the nodes of one process (``traffic_owner``
-    is the one that feeds it); ``log_writer`` is a RunLogWriter or None."""
+    """One vehicle's guidance. ``traffic`` may be shared by the nodes of one process: ``traffic_owner``
+    nodes feed it with every neighbour and threat they hear; ``traffic_sources`` limits a non-owner to
+    the neighbours of those sysids (the owner never hears its own vehicle as a neighbour).
+    ``log_writer`` is a RunLogWriter or None."""
 
     def __init__(self, settings: NodeSettings, scenario: Scenario, cfg: GuidanceSection, link: Link,
-                 traffic: Traffic | None = None, traffic_owner: bool = True, log_writer: Any = None,
+                 traffic: Traffic | None = None, traffic_owner: bool = True,
+                 traffic_sources: frozenset[int] = frozenset(), log_writer: Any = None,
                  wall: Callable[[], float] = time.perf_counter) -> None:
         self.settings, self.scenario, self.cfg, self.link = settings, scenario, cfg, link
         self.sysid = settings.sysid
@@ -117,6 +120,7 @@ class GuidanceNode:
         self.traffic = traffic or Traffic(frame, cfg.neighbour_timeout_s, cfg.threat_timeout_s,
                                           {th.name: th.radius_m for th in scenario.threats}, cfg.threat_radius_m)
         self.traffic_owner = traffic_owner
+        self.traffic_sources = traffic_sources
         takeoff_alt = settings.takeoff_alt_m
         self.mission = Mission(scenario, self.sysid, takeoff_alt, cfg.start_tolerance_m, cfg.start_timeout_s)
         self.takeoff_alt_m = float(-self.mission.takeoff_point[2])
@@ -196,7 +200,7 @@ class GuidanceNode:
         elif mid == MSG_GPI:
             if src == self.sysid:
                 return
-            if self.traffic_owner:
+            if self.traffic_owner or src in self.traffic_sources:
                 now = self.own.clock.now(wall)
                 if now is None:
                     self._drop("neighbour_before_own_time")
