@@ -14,7 +14,8 @@ Four families, in rotation:
 Per variant: success (everyone arrives, no collision), collisions, min UAV-UAV separation, min obstacle
 and threat clearance, mean time a UAV spends with its nearest neighbour inside rho0.
 
-    python tools/bench_random.py --seed 1 --count 200      # about two minutes on 2 cores
+    python tools/bench_random.py --seed 1 --count 200      # about three minutes on 2 cores
+    python tools/bench_random.py --seed 1 --count 200 --no-goal-factor-on-threats
 """
 
 from __future__ import annotations
@@ -138,24 +139,25 @@ def _cluster(rng: np.random.Generator, with_zones: bool) -> dict:
             "obstacles": obstacles, "threats": threats, "duration_s": 50.0}
 
 
-def scenario_dict(seed: int, index: int, variant: str) -> tuple[str, dict]:
-    """The (family, YAML-shaped dict) of scenario ``index`` of ``seed`` for ``variant``; other params default."""
+def scenario_dict(seed: int, index: int, variant: str, extra_params: dict | None = None) -> tuple[str, dict]:
+    """The (family, YAML-shaped dict) of scenario ``index`` of ``seed`` for ``variant``; other params default
+    unless ``extra_params`` overrides them."""
     rng = np.random.default_rng([seed, index])
     family = FAMILIES[index % len(FAMILIES)]
     body = {"cup": _cup, "zone": _zone}.get(family)
     d = body(rng) if body else _cluster(rng, family == "cluster_zone")
     return family, {
         "name": f"random_{seed}_{index}_{family}",
-        "params": {"variant": variant},
+        "params": {"variant": variant, **(extra_params or {})},
         "run": {"duration_s": d.pop("duration_s"), "arrival_tolerance_m": 0.3},
         "schedule": [{"formation": "goal"}],
         **d,
     }
 
 
-def run_one(job: tuple[int, int, str]) -> dict:
-    seed, index, variant = job
-    family, data = scenario_dict(seed, index, variant)
+def run_one(job: tuple[int, int, str, bool]) -> dict:
+    seed, index, variant, factor_on_threats = job
+    family, data = scenario_dict(seed, index, variant, {"goal_factor_on_threats": factor_on_threats})
     sc = parse_scenario(data, data["name"])
     s = summarize_rollout(rollout(sc))
     return {"seed": seed, "index": index, "family": family, "variant": variant, "n": sc.n, "ok": s.ok,
@@ -191,14 +193,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--count", type=int, default=200)
     ap.add_argument("--processes", type=int, default=2)
+    ap.add_argument("--no-goal-factor-on-threats", action="store_true",
+                    help="full repulsion from moving threats (P or G applied to static obstacles only)")
     ap.add_argument("--list-failures", action="store_true", help="print (index, family) of each improved failure")
     args = ap.parse_args(argv)
-    jobs = [(args.seed, i, v) for i in range(args.count) for v in VARIANTS]
+    factor_on_threats = not args.no_goal_factor_on_threats
+    jobs = [(args.seed, i, v, factor_on_threats) for i in range(args.count) for v in VARIANTS]
     t0 = time.perf_counter()
     with Pool(args.processes) as pool:
         rows = pool.map(run_one, jobs, chunksize=4)
     print(f"randomised benchmark: seed {args.seed}, {args.count} scenarios x {len(VARIANTS)} variants "
-          f"(default params; improved beta from ApfParams), {time.perf_counter() - t0:.0f} s wall, "
+          f"(default params, goal_factor_on_threats={factor_on_threats}), {time.perf_counter() - t0:.0f} s wall, "
           f"{args.processes} processes")
     print(table(rows))
     if args.list_failures:

@@ -13,6 +13,7 @@ Two measurements, printed as tables (docs/science.md quotes them):
 
     python tools/sweep_beta.py                  # both tables (about two minutes on 2 cores)
     python tools/sweep_beta.py --skip-scenarios # only the goal-in-zone table
+    python tools/sweep_beta.py --gains          # instead: the K_u and K_fri sweep on the five scenarios
 """
 
 from __future__ import annotations
@@ -124,6 +125,34 @@ def run_safety(job: tuple[str, str, float]) -> dict:
             "min_uav_m": s.min_uav_distance_m, "collisions": s.collisions}
 
 
+GAIN_CONFIGS = ("local_minimum", "static_obstacles", "moving_threats", "formation_change", "hundred_uavs")
+K_U = (4.0, 10.0, 20.0, 40.0, 80.0, 160.0)
+K_FRI_FACTORS = (0.5, 1.0, 2.0)   # times the critical damping 2 sqrt(K_att psi)
+
+
+def run_gain(job: tuple[str, str, float]) -> dict:
+    """One paper scenario with K_u or K_fri changed (everything else default)."""
+    name, gain, value = job
+    sc = load_scenario(ROOT / "configs" / f"{name}.yaml").with_params(**{gain: value})
+    s = summarize_rollout(rollout(sc))
+    arr = [v.arrival_time_s for v in s.vehicles if v.arrival_time_s is not None]
+    return {"config": name, "gain": gain, "value": value, "ok": s.ok, "min_uav_m": s.min_uav_distance_m,
+            "min_obs_m": min(v.min_obstacle_clearance_m for v in s.vehicles),
+            "last_arrival_s": max(arr) if len(arr) == len(s.vehicles) else None, "collisions": s.collisions}
+
+
+def gains_table(rows: list[dict]) -> str:
+    out = ["K_u / K_fri sweep: per scenario 'ok min_uav_m min_obs_m last_arrival_s' (others at defaults)", "",
+           f"{'setting':18s}" + "".join(f" | {c:>26s}" for c in GAIN_CONFIGS)]
+    by = {(r["gain"], r["value"], r["config"]): r for r in rows}
+    for gain, value in dict.fromkeys((r["gain"], r["value"]) for r in rows):
+        cells = [f" | {'ok ' if r['ok'] else 'BAD'} {_f(r['min_uav_m'], '4.2f')} {_f(r['min_obs_m'], '4.2f')}"
+                 f" {_f(r['last_arrival_s'], '5.1f')} c{r['collisions']}"
+                 for r in (by[(gain, value, c)] for c in GAIN_CONFIGS)]
+        out.append(f"{gain + '=' + format(value, '.3g'):18s}" + "".join(cells))
+    return "\n".join(out)
+
+
 def _f(x: float | None, fmt: str = "5.2f") -> str:
     if x is None:
         return "    -"
@@ -178,8 +207,16 @@ def safety_table(rows: list[dict]) -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--skip-scenarios", action="store_true", help="only the goal-in-zone table")
+    ap.add_argument("--gains", action="store_true", help="only the K_u / K_fri sweep")
     ap.add_argument("--processes", type=int, default=2)
     args = ap.parse_args(argv)
+    if args.gains:
+        crit = 2.0 * math.sqrt(10.0)
+        jobs = [(c, "k_u", k) for k in K_U for c in GAIN_CONFIGS]
+        jobs += [(c, "k_fri", f * crit) for f in K_FRI_FACTORS for c in GAIN_CONFIGS]
+        with Pool(args.processes) as pool:
+            print(gains_table(pool.map(run_gain, jobs, chunksize=1)))
+        return 0
     with Pool(args.processes) as pool:
         rows = pool.map(run_case, all_cases(), chunksize=4)
         print(zone_table(rows))
