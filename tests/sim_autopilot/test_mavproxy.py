@@ -1,8 +1,11 @@
 """A real third-party client: MAVProxy (headless) on the ground-station port arms and changes mode.
 
-Needs ``pip install --no-deps mavproxy pyserial``; skipped when MAVProxy is not installed.
+Needs ``pip install --no-deps mavproxy pyserial`` (``tools/test.sh`` installs both). Outside CI it is
+skipped when MAVProxy is missing; under CI (``CI`` set) a missing MAVProxy fails the test instead, so a
+broken install step cannot pass as a skip.
 """
 
+import os
 import shutil
 import subprocess
 import time
@@ -11,7 +14,17 @@ import pytest
 
 from sim_autopilot.testing import free_base_port
 
-pytest.importorskip("MAVProxy")
+
+def _missing(reason: str) -> None:
+    if os.environ.get("CI"):
+        pytest.fail(f"{reason}: tools/test.sh installs it; CI must run the interop test")
+    pytest.skip(reason)
+
+
+try:
+    import MAVProxy  # noqa: F401
+except ImportError:
+    _missing("MAVProxy is not installed")
 
 
 def _until(pred, timeout: float) -> bool:
@@ -30,7 +43,7 @@ def _until(pred, timeout: float) -> bool:
 def test_mavproxy_arms_and_sets_mode(make_emulator, tmp_path, flavor, mode_cmd, custom):
     exe = shutil.which("mavproxy.py")
     if exe is None:
-        pytest.skip("mavproxy.py not on PATH")
+        _missing("mavproxy.py not on PATH")
     base = free_base_port(4)
     emu, _ = make_emulator(n=1, flavor=flavor, base=base, speedup=1.0)
     p = subprocess.Popen([exe, f"--master=udpin:127.0.0.1:{base}", "--nodtr", "--no-state",
