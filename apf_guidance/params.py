@@ -37,7 +37,9 @@ class ApfParams:
     mass_kg: float = 1.0               # psi (Eq. 17)
     interaction_range_m: float | None = None  # None: rho0 (purely repulsive, continuous at the cut-off)
     variant: Variant = "improved"
-    goal_factor_on_threats: bool = True  # apply P (or G) to moving threats as to static obstacles
+    # Apply P (or G) to moving threats as to static obstacles? Off: near its goal P ~ 0, so a UAV waiting
+    # at its slot would not evade a threat passing through it (2 collisions in 200 random scenarios).
+    goal_factor_on_threats: bool = False
     body_size_m: float = 0.5           # c: collision when two centres are closer than this
     min_clearance_m: float = 1e-3      # clearance floor inside an obstacle (keeps the field finite)
 

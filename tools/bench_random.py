@@ -15,7 +15,7 @@ Per variant: success (everyone arrives, no collision), collisions, min UAV-UAV s
 and threat clearance, mean time a UAV spends with its nearest neighbour inside rho0.
 
     python tools/bench_random.py --seed 1 --count 200      # about three minutes on 2 cores
-    python tools/bench_random.py --seed 1 --count 200 --no-goal-factor-on-threats
+    python tools/bench_random.py --seed 1 --count 200 --goal-factor-on-threats   # the paper's reading
 """
 
 from __future__ import annotations
@@ -193,11 +193,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--count", type=int, default=200)
     ap.add_argument("--processes", type=int, default=2)
-    ap.add_argument("--no-goal-factor-on-threats", action="store_true",
-                    help="full repulsion from moving threats (P or G applied to static obstacles only)")
+    ap.add_argument("--goal-factor-on-threats", action="store_true",
+                    help="apply P (or G) to moving threats too (the paper's reading; default: full threat "
+                         "repulsion, the project's default goal_factor_on_threats=false)")
     ap.add_argument("--list-failures", action="store_true", help="print (index, family) of each improved failure")
     args = ap.parse_args(argv)
-    factor_on_threats = not args.no_goal_factor_on_threats
+    factor_on_threats = args.goal_factor_on_threats
     jobs = [(args.seed, i, v, factor_on_threats) for i in range(args.count) for v in VARIANTS]
     t0 = time.perf_counter()
     with Pool(args.processes) as pool:

@@ -281,7 +281,7 @@ def test_total_raw_acceleration_is_negative_gradient_of_total_potential(fd_gradi
         dist = np.linalg.norm(x[:, None] - threats.centres_m[None], axis=2) - threats.radii_m
         return float(field.attraction_potential(x, goal, params).sum()
                      + field.repulsion_potential(x, goal, rho_o, params).sum()
-                     + field.repulsion_potential(x, goal, dist, params).sum()
+                     + field.repulsion_potential(x, goal, dist, params, params.goal_factor_on_threats).sum()
                      + _interaction_potential_total(x, params))
 
     out = field.accelerations(pos, np.zeros_like(pos), goal, params, obstacles, threats)
