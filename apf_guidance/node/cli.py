@@ -160,12 +160,16 @@ async def run_nodes(args: argparse.Namespace, sysids: list[int], scenario, cfg: 
                 loop.add_signal_handler(sig, stop.set)
         if args.duration is not None:
             loop.call_later(args.duration, stop.set)
-        tasks = [t for n in nodes for t in n._tasks]
+        pending = {t for n in nodes for t in n._tasks}
         waiter = asyncio.create_task(stop.wait())
-        done, _ = await asyncio.wait([waiter, *tasks], return_when=asyncio.FIRST_COMPLETED)
-        for t in done:
-            if t is not waiter and t.exception() is not None:
-                logging.getLogger("apf_guidance.node").error("node task failed: %r", t.exception())
+        pending.add(waiter)
+        while not stop.is_set():
+            # a task that ends normally (e.g. the take-off sequence after a pilot took over) is fine;
+            # one that raised is logged and its node keeps running what it still can
+            done, pending = await asyncio.wait(pending, return_when=asyncio.FIRST_COMPLETED)
+            for t in done:
+                if t is not waiter and not t.cancelled() and t.exception() is not None:
+                    logging.getLogger("apf_guidance.node").error("node task failed: %r", t.exception())
         waiter.cancel()
     finally:
         for n in nodes:

@@ -138,6 +138,7 @@ class GuidanceNode:
         self._last_sp_t: float | None = None
         self._stream_since: float | None = None
         self._resumed = False
+        self._gap_since_hb = True        # the setpoint stream had a gap since the last vehicle HEARTBEAT
         self._tasks: list[asyncio.Task] = []
         self._closed = False
         self._fence = scenario.geofence
@@ -226,7 +227,10 @@ class GuidanceNode:
             if st is None:
                 self._drop("unknown_autopilot")
                 return
-            self.vehicle.on_status(st, self.commanding())
+            # a mode change is the pilot's only if the node commanded without a gap since the last
+            # heartbeat (a failsafe during an outage shows up in the first heartbeat after it)
+            self.vehicle.on_status(st, self.commanding() and not self._gap_since_hb)
+            self._gap_since_hb = False
         elif mid == MSG_ORIGIN:
             if src != self.sysid:
                 return
@@ -315,6 +319,8 @@ class GuidanceNode:
             self.stats.latency_s.append(t_sent - wall_rx)
             if self._last_sp_t is None or now - self._last_sp_t > 3.0 * self.params.dt_s:
                 self._stream_since = now
+                if self._last_sp_t is None or now - self._last_sp_t > self.cfg.telemetry_timeout_s:
+                    self._gap_since_hb = True
             elif self._last_sp_t is not None:
                 self.stats.max_gap_s = max(self.stats.max_gap_s, now - self._last_sp_t)
             self._last_sp_t = now
@@ -398,6 +404,7 @@ class GuidanceNode:
             wall = self.wall()
             if not self.stale and self.own.age_s(wall) > self.cfg.telemetry_timeout_s:
                 self.stale = True
+                self._gap_since_hb = True
                 self.report("stale", f"telemetry stale >{self.cfg.telemetry_timeout_s:g}s: not commanding")
             now = self.own.clock.now(wall)
             if now is not None and self.traffic_owner:

@@ -1,0 +1,163 @@
+"""End-to-end helpers: child processes in their own process groups (always killed), a ground station."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
+
+from apf_guidance.frames import GeoOrigin, geodetic_to_ned  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[2]
+CONFIGS = Path(__file__).resolve().parent / "configs"
+
+
+class Procs:
+    def __init__(self, folder: Path) -> None:
+        self.folder = folder
+        self.procs: dict[str, subprocess.Popen] = {}
+
+    def start(self, name: str, args: list[str]) -> subprocess.Popen:
+        f = open(self.folder / f"{name}.log", "wb")  # noqa: SIM115
+        p = subprocess.Popen([sys.executable, *args], stdout=f, stderr=subprocess.STDOUT, cwd=REPO,
+                             start_new_session=True)
+        p._f = f  # type: ignore[attr-defined]
+        self.procs[name] = p
+        return p
+
+    def send_signal(self, name: str, sig: int) -> None:
+        p = self.procs[name]
+        try:
+            os.killpg(p.pid, sig)
+        except ProcessLookupError:
+            pass
+
+    def stop(self, name: str, sig: int = signal.SIGTERM, wait_s: float = 10.0) -> None:
+        p = self.procs[name]
+        self.send_signal(name, sig)
+        try:
+            p.wait(wait_s)
+        except subprocess.TimeoutExpired:
+            self.send_signal(name, signal.SIGKILL)
+            p.wait(5)
+        self.send_signal(name, signal.SIGKILL)
+        p._f.close()  # type: ignore[attr-defined]
+
+    def log(self, name: str) -> str:
+        return (self.folder / f"{name}.log").read_text(errors="replace")
+
+    def stop_all(self) -> None:
+        for name, p in list(self.procs.items()):
+            if not p._f.closed:  # type: ignore[attr-defined]
+                self.stop(name)
+
+
+@pytest.fixture
+def procs(tmp_path):
+    pr = Procs(tmp_path)
+    try:
+        yield pr
+    finally:
+        pr.stop_all()
+
+
+class Gcs:
+    """A ground station on 127.0.0.1:BASE: vehicle positions (GLOBAL_POSITION_INT), modes, commands."""
+
+    def __init__(self, base_port: int, home: tuple[float, float, float] = (47.397742, 8.545594, 488.0)) -> None:
+        self.base = base_port
+        self.home = GeoOrigin(*home)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", base_port))
+        self.sock.setblocking(False)
+        self.mav = mavlink.MAVLink(None, 255, 190)
+        self.mav.robust_parsing = True
+        self.pos: dict[int, np.ndarray] = {}
+        self.mode: dict[int, int] = {}
+        self.armed: dict[int, bool] = {}
+        self.t_s = 0.0
+        self.min_sep = np.inf
+        self.texts: list[tuple[int, str]] = []
+
+    def poll(self, duration_s: float = 0.0) -> None:
+        t_end = time.monotonic() + duration_s
+        while True:
+            try:
+                data = self.sock.recv(65536)
+            except BlockingIOError:
+                if time.monotonic() >= t_end:
+                    break
+                time.sleep(0.005)
+                continue
+            for m in self.mav.parse_buffer(data) or []:
+                mid, src = m.get_msgId(), m.get_srcSystem()
+                if mid == 33:
+                    self.pos[src] = geodetic_to_ned(m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3, self.home)
+                    self.t_s = max(self.t_s, m.time_boot_ms * 1e-3)
+                elif mid == 0 and m.get_srcComponent() == 1:
+                    self.mode[src], self.armed[src] = m.custom_mode, bool(m.base_mode & 128)
+                elif mid == 253:
+                    self.texts.append((src, m.text))
+        if len(self.pos) > 1:
+            p = np.array([v for v in self.pos.values() if v[2] < -0.5])
+            if len(p) > 1:
+                d = np.linalg.norm(p[:, None] - p[None], axis=2)
+                d[np.diag_indices(len(p))] = np.inf
+                self.min_sep = min(self.min_sep, float(d.min()))
+
+    def wait(self, pred, timeout_s: float, what: str) -> None:
+        t_end = time.monotonic() + timeout_s
+        while time.monotonic() < t_end:
+            self.poll(0.05)
+            if pred():
+                return
+        raise AssertionError(f"timed out waiting for {what}; positions {self.pos}, modes {self.mode}")
+
+    def command(self, sysid: int, cmd: int, *params: float) -> None:
+        p = list(params) + [0.0] * (7 - len(params))
+        msg = self.mav.command_long_encode(sysid, 1, cmd, 0, *p)
+        self.sock.sendto(msg.pack(self.mav), ("127.0.0.1", self.base + 1000 + sysid))
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+@pytest.fixture
+def gcs_factory():
+    made = []
+
+    def factory(base_port: int) -> Gcs:
+        g = Gcs(base_port)
+        made.append(g)
+        return g
+
+    yield factory
+    for g in made:
+        g.close()
+
+
+def emulator_args(config: Path | str, base: int, *extra: str, flavor: str = "px4", speedup: float = 1.0,
+                  log: Path | None = None) -> list[str]:
+    args = ["-m", "sim_autopilot", "--scenario", str(config), "--flavor", flavor, "--base-port", str(base),
+            "--speedup", str(speedup), "--duration", "300", "-v", *extra]
+    if log is not None:
+        args += ["--log", str(log)]
+    return args
+
+
+def node_args(config: Path | str, sysid: str, base: int, *extra: str, log: Path | None = None) -> list[str]:
+    args = ["-m", "apf_guidance.node.cli", "--sysid", sysid, "--base-port", str(base), "--config", str(config),
+            "-v", *extra]
+    if log is not None:
+        args += ["--log", str(log)]
+    return args

@@ -1,0 +1,203 @@
+"""End-to-end flights over real UDP on 127.0.0.1: the emulator plus guidance processes.
+
+Each test has its own base port (the ground station at BASE, node S at BASE+S, vehicle S at
+BASE+1000+S), so tests never collide; every child process runs in its own process group and is killed
+in a finally. These are slow (tens of seconds each) and marked so.
+"""
+
+from __future__ import annotations
+
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from apf_guidance.scenario import load_scenario
+
+REPO = Path(__file__).resolve().parents[2]
+CONFIGS = Path(__file__).resolve().parent / "configs"
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
+
+
+def _spawn(tmp_path: Path, *args: str, timeout_s: float = 200) -> tuple[int, str]:
+    out = tmp_path / "run"
+    p = subprocess.Popen([sys.executable, str(REPO / "tools" / "spawn_cluster.py"), "--out", str(out), "--quiet",
+                          "--no-figures", *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                         cwd=REPO, start_new_session=True)
+    try:
+        text, _ = p.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        p.send_signal(signal.SIGINT)
+        text, _ = p.communicate(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    return p.returncode, text
+
+
+def _assert_ok(rc: int, text: str, n: int) -> None:
+    assert rc == 0, text[-3000:]
+    assert f"arrived {n}/{n}" in text and "result: OK" in text, text[-3000:]
+    truth = [ln for ln in text.splitlines() if ln.startswith("truth:")]
+    assert truth and truth[-1].startswith("truth: 0 collisions"), truth
+
+
+def test_formation_change_px4_per_vehicle_processes(tmp_path):
+    rc, text = _spawn(tmp_path, "--n", "9", "--flavor", "px4", "--base-port", "30000")
+    _assert_ok(rc, text, 9)
+    assert len(list((tmp_path / "run").glob("node_*.mcap"))) == 9
+    assert (tmp_path / "run" / "emulator.mcap").exists()
+
+
+def test_formation_change_ardupilot_single_process_per_vehicle_origins(tmp_path):
+    rc, text = _spawn(tmp_path, "--n", "9", "--flavor", "ardupilot", "--single-process", "--origins",
+                      "per-vehicle", "--base-port", "31200")
+    _assert_ok(rc, text, 9)
+
+
+def test_moving_threats(tmp_path):
+    rc, text = _spawn(tmp_path, "--scenario", "configs/moving_threats.yaml", "--single-process",
+                      "--base-port", "32400")
+    _assert_ok(rc, text, 9)
+    table = text[text.index(" sysid  arrive_s"):]
+    min_thr = [float(line.split()[5]) for line in table.splitlines()[1:10]]
+    assert min(min_thr) > 0.25          # every UAV kept clear of both threats
+
+
+def test_hundred_vehicles_single_process(tmp_path):
+    rc, text = _spawn(tmp_path, "--scenario", str(CONFIGS / "hundred_short.yaml"), "--single-process",
+                      "--speedup", "0.5", "--base-port", "33600", "--emulator-arg=--relay-rate=5",
+                      "--timeout", "60", timeout_s=230)
+    _assert_ok(rc, text, 100)
+
+
+def _in_slots(g, sc, tol=0.5) -> bool:
+    slots = sc.formations[sc.schedule[-1].formation]
+    return all(s in g.pos and np.linalg.norm(g.pos[s] - slots[k]) < tol for k, s in enumerate(sc.sysids))
+
+
+def test_pilot_takeover_is_not_fought_and_control_resumes(tmp_path, procs, gcs_factory):
+    base = 34800
+    cfg = CONFIGS / "three_short.yaml"
+    sc = load_scenario(cfg)
+    g = gcs_factory(base)
+    procs.start("emulator", ["-m", "sim_autopilot", "--scenario", str(cfg), "--base-port", str(base), "-v"])
+    time.sleep(0.5)
+    procs.start("nodes", ["-m", "apf_guidance.node.cli", "--sysid", "1-3", "--base-port", str(base),
+                          "--config", str(cfg), "--arm", "-v"])
+    g.wait(lambda: 2 in g.pos and g.pos[2][0] > 3.0, 40, "vehicle 2 under way")
+    g.command(2, 176, 1, 4, 3)                     # the pilot selects AUTO.LOITER (Hold)
+    g.wait(lambda: (g.mode.get(2, 0) >> 16) & 0xFF == 4, 5, "vehicle 2 in Hold")
+    t_takeover = time.monotonic()
+    g.poll(3.0)
+    held = g.pos[2].copy()
+    g.poll(1.0)
+    assert np.linalg.norm(g.pos[2] - held) < 0.3, "vehicle 2 kept moving under the pilot's Hold"
+    assert (g.mode[2] >> 16) & 0xFF == 4, "the node switched the mode back"
+    log = procs.log("nodes")
+    assert "sysid 2: takeover: pilot took over" in log
+    g.command(2, 176, 1, 6, 0)                     # the pilot hands back: OFFBOARD
+    g.wait(lambda: _in_slots(g, sc), 40, "all three at their slots")
+    emu = procs.log("emulator")
+    # after the takeover, no mode/arm/take-off command from the node for vehicle 2 (only the pilot's own)
+    after = emu[emu.index("p2=4"):]
+    assert not re.search(r"sysid 2 command: cmd (400|22) ", after)
+    assert len(re.findall(r"sysid 2 command: cmd 176 p1=1 p2=6", after)) == 1     # the pilot's hand-back
+    assert time.monotonic() - t_takeover < 60
+
+
+class _Proxy(threading.Thread):
+    """Sits between vehicle 1 (emulator) and its node; can drop the vehicle->node direction (an outage)."""
+
+    def __init__(self, base: int, node_port: int) -> None:
+        super().__init__(daemon=True)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", base + 1))
+        self.sock.settimeout(0.05)
+        self.node = ("127.0.0.1", node_port)
+        self.vehicle: tuple | None = None
+        self.outage = False
+        self.stop = False
+        self.from_node: list[tuple[float, int, bool]] = []   # (time, msgid, outage)
+        from apf_guidance.node.link import make_mav
+
+        self.parser = make_mav(255, 0)
+
+    def run(self) -> None:
+        while not self.stop:
+            try:
+                data, addr = self.sock.recvfrom(65536)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            if addr == self.node:
+                for m in self.parser.parse_buffer(data) or []:
+                    self.from_node.append((time.monotonic(), m.get_msgId(), self.outage))
+                if self.vehicle is not None:
+                    self.sock.sendto(data, self.vehicle)
+            else:
+                self.vehicle = addr
+                if not self.outage:
+                    self.sock.sendto(data, self.node)
+
+
+def test_telemetry_outage_stops_commanding_then_resumes(tmp_path, procs, gcs_factory):
+    base = 36000
+    cfg = CONFIGS / "one_short.yaml"
+    sc = load_scenario(cfg)
+    g = gcs_factory(base)
+    proxy = _Proxy(base, base + 500)
+    proxy.start()
+    try:
+        procs.start("emulator", ["-m", "sim_autopilot", "--scenario", str(cfg), "--base-port", str(base), "-v"])
+        time.sleep(0.5)
+        procs.start("node", ["-m", "apf_guidance.node.cli", "--sysid", "1", "--udp", str(base + 500),
+                             "--config", str(cfg), "--arm", "-v"])
+        g.wait(lambda: 1 in g.pos and g.pos[1][0] > 3.0, 40, "vehicle under way")
+        proxy.outage = True
+        t0 = time.monotonic()
+        time.sleep(2.0)
+        proxy.outage = False
+        t1 = time.monotonic()
+        g.wait(lambda: _in_slots(g, sc), 40, "arrival after the outage")
+        during = [mid for t, mid, out in proxy.from_node if t0 + 0.7 < t < t1]
+        assert during and set(during) <= {0}, f"sent during the outage: {set(during)}"
+        after = [mid for t, mid, _ in proxy.from_node if t > t1]
+        assert 84 in after, "setpoints did not resume"
+        log = procs.log("node")
+        assert "stale: telemetry stale" in log and "resume: telemetry back" in log
+    finally:
+        proxy.stop = True
+        proxy.sock.close()
+
+
+def test_guidance_killed_mid_flight_fails_safe_then_cluster_completes(tmp_path, procs, gcs_factory):
+    base = 37200
+    cfg = CONFIGS / "three_short.yaml"
+    sc = load_scenario(cfg)
+    g = gcs_factory(base)
+    procs.start("emulator", ["-m", "sim_autopilot", "--scenario", str(cfg), "--base-port", str(base), "-v"])
+    time.sleep(0.5)
+    for s in sc.sysids:
+        procs.start(f"node{s}", ["-m", "apf_guidance.node.cli", "--sysid", str(s), "--base-port", str(base),
+                                 "--config", str(cfg), "--arm", "-v", "--log", str(tmp_path / f"node_{s}.mcap")])
+    g.wait(lambda: 2 in g.pos and g.pos[2][0] > 3.0, 40, "vehicle 2 under way")
+    procs.stop("node2", signal.SIGKILL)             # the guidance process dies
+    g.wait(lambda: (g.mode.get(2, 0) >> 16) & 0xFF != 6, 5, "the autopilot's offboard-loss failsafe")
+    g.poll(1.0)
+    held = g.pos[2].copy()
+    g.poll(1.0)
+    assert np.linalg.norm(g.pos[2] - held) < 0.3, "vehicle 2 did not hold after losing its guidance"
+    procs.start("node2b", ["-m", "apf_guidance.node.cli", "--sysid", "2", "--base-port", str(base), "--config",
+                           str(cfg), "--arm", "-v", "--log", str(tmp_path / "node_2_restarted.mcap")])
+    g.wait(lambda: _in_slots(g, sc), 45, "all three at their slots after the restart")
+    assert "failsafe" in procs.log("emulator")
+    assert "resumed in flight" in procs.log("node2b")
