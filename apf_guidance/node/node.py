@@ -419,7 +419,9 @@ class GuidanceNode:
             return
         try:
             self.log_writer.json("/node/timing", now, {"t_s": now, **self.stats.summary(),
-                                                       "clock_rate": self.own.clock.rate})
+                                                       "clock_rate": self.own.clock.rate,
+                                                       "process_cpu_s": time.process_time(),
+                                                       "mission_t0_s": self.mission.t0_s})
             self.log_writer.json("/node/link", now, {"t_s": now, **self.link.stats.as_dict(),
                                                      "dropped": dict(self.dropped),
                                                      "rejected_own": self.own.rejected,
