@@ -115,11 +115,14 @@ def _pair_forces(pos_a_m: np.ndarray, pos_b_m: np.ndarray, ia: np.ndarray, jb: n
     return out
 
 
-def interaction_force(pos_m: np.ndarray, params: ApfParams, others_m: np.ndarray | None = None) -> np.ndarray:
+def interaction_force(pos_m: np.ndarray, params: ApfParams, others_m: np.ndarray | None = None,
+                      self_ids: np.ndarray | None = None, others_ids: np.ndarray | None = None) -> np.ndarray:
     """Sum of F_ij (Eq. 9) over neighbours within the interaction range, (N,3).
 
     ``others_m`` None: the N vehicles interact among themselves (the cluster roll-out). Otherwise the N
     vehicles are pushed by the K positions in ``others_m`` (K,3) (a guidance node: itself plus neighbours).
+    ``self_ids`` (N,) and ``others_ids`` (K,), if given, identify the rows: a row of ``pos_m`` is not pushed
+    by a row of ``others_m`` with the same id (one shared neighbour list for several vehicles).
     """
     rng = params.interaction_range
     if others_m is None:
@@ -127,7 +130,7 @@ def interaction_force(pos_m: np.ndarray, params: ApfParams, others_m: np.ndarray
         return _pair_forces(pos_m, pos_m, np.concatenate([i, j]), np.concatenate([j, i]), params)
     if len(others_m) == 0:
         return np.zeros_like(pos_m)
-    a, b = cross_pairs_within(pos_m, others_m, rng)
+    a, b = cross_pairs_within(pos_m, others_m, rng, self_ids, others_ids)
     return _pair_forces(pos_m, others_m, a, b, params)
 
 
@@ -187,12 +190,13 @@ def _require_finite(name: str, arr: np.ndarray) -> None:
 
 def accelerations(pos_m: np.ndarray, vel_mps: np.ndarray, goal_m: np.ndarray, params: ApfParams,
                   obstacles: ObstacleSet | None = None, threats: Spheres | None = None,
-                  others_m: np.ndarray | None = None) -> FieldOutput:
+                  others_m: np.ndarray | None = None, self_ids: np.ndarray | None = None,
+                  others_ids: np.ndarray | None = None) -> FieldOutput:
     """Commanded accelerations for N vehicles at once (Eq. 16-19).
 
     pos_m, vel_mps, goal_m: (N,3). obstacles: static obstacles; threats: moving threats at this instant
-    (spheres). others_m: see :func:`interaction_force`. Raises ValueError on NaN/inf inputs, so no
-    command is ever computed from a broken state.
+    (spheres). others_m, self_ids, others_ids: see :func:`interaction_force` (the ids need ``others_m``).
+    Raises ValueError on NaN/inf inputs, so no command is ever computed from a broken state.
     """
     pos_m, vel_mps, goal_m = _points("pos_m", pos_m), _points("vel_mps", vel_mps), _points("goal_m", goal_m)
     if not (len(pos_m) == len(vel_mps) == len(goal_m)):
@@ -203,6 +207,12 @@ def accelerations(pos_m: np.ndarray, vel_mps: np.ndarray, goal_m: np.ndarray, pa
     if others_m is not None:
         others_m = _points("others_m", others_m)
         _require_finite("others_m", others_m)
+    if self_ids is not None or others_ids is not None:
+        if others_m is None or self_ids is None or others_ids is None:
+            raise ValueError("self_ids and others_ids go together, and only with others_m")
+        self_ids, others_ids = np.asarray(self_ids).reshape(-1), np.asarray(others_ids).reshape(-1)
+        if len(self_ids) != len(pos_m) or len(others_ids) != len(others_m):
+            raise ValueError("self_ids needs one id per row of pos_m, others_ids one per row of others_m")
     obstacles = obstacles if obstacles is not None else ObstacleSet()
     threats = threats if threats is not None else Spheres()
     _require_finite("threats", threats.centres_m)
@@ -217,7 +227,7 @@ def accelerations(pos_m: np.ndarray, vel_mps: np.ndarray, goal_m: np.ndarray, pa
                                 apply_factor=params.goal_factor_on_threats)
     else:
         f_thr = np.zeros_like(pos_m)
-    f_int = interaction_force(pos_m, params, others_m)
+    f_int = interaction_force(pos_m, params, others_m, self_ids, others_ids)
     f_fri = friction_force(vel_mps, params)
     raw = (f_att + f_obs + f_thr + f_int + f_fri) / params.mass_kg
     cmd = limit_acceleration(raw, vel_mps, params.dt_s, params.v_max_mps, params.a_max_mps2)

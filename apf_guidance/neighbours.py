@@ -45,8 +45,17 @@ def pairs_within(pos_m: np.ndarray, range_m: float) -> tuple[np.ndarray, np.ndar
     return (key // n).astype(np.intp), (key % n).astype(np.intp)
 
 
-def cross_pairs_within(pos_a_m: np.ndarray, pos_b_m: np.ndarray, range_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """Index arrays (a, b) of pairs between two sets (N,3), (K,3) closer than ``range_m`` (dense)."""
+def cross_pairs_within(pos_a_m: np.ndarray, pos_b_m: np.ndarray, range_m: float,
+                       ids_a: np.ndarray | None = None, ids_b: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Index arrays (a, b) of pairs between two sets (N,3), (K,3) closer than ``range_m`` (dense).
+
+    With ``ids_a`` (N,) and ``ids_b`` (K,) given, pairs whose ids are equal are dropped: a vehicle is
+    never its own neighbour (e.g. its own GLOBAL_POSITION_INT track in a shared swarm picture)."""
     diff = pos_a_m[:, None, :] - pos_b_m[None, :, :]
-    a, b = np.nonzero(np.einsum("ijk,ijk->ij", diff, diff) < range_m * range_m)
+    close = np.einsum("ijk,ijk->ij", diff, diff) < range_m * range_m
+    if ids_a is not None or ids_b is not None:
+        if ids_a is None or ids_b is None or len(ids_a) != len(pos_a_m) or len(ids_b) != len(pos_b_m):
+            raise ValueError("ids_a and ids_b must both be given, one id per row of their position arrays")
+        close &= np.asarray(ids_a)[:, None] != np.asarray(ids_b)[None, :]
+    a, b = np.nonzero(close)
     return a, b
