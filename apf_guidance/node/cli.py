@@ -17,7 +17,7 @@ from ..frames import GeoOrigin
 from ..scenario import ScenarioError, load_scenario
 from .config import GuidanceSection, NodeSettings, load_guidance
 from .link import open_link
-from .node import GuidanceNode
+from .node import GuidanceNode, TickBatcher
 from .world import SwarmFrame, Traffic
 
 DEFAULT_CONFIG = "configs/formation_change.yaml"
@@ -122,6 +122,7 @@ async def run_nodes(args: argparse.Namespace, sysids: list[int], scenario, cfg: 
                          {th.name: th.radius_m for th in scenario.threats}, cfg.threat_radius_m)
     nodes: list[GuidanceNode] = []
     writers = []
+    batcher = TickBatcher(defer=many)   # many nodes: the ticks due together run as one vectorised call
     try:
         for k, sid in enumerate(sysids):
             if args.connect:
@@ -148,7 +149,7 @@ async def run_nodes(args: argparse.Namespace, sysids: list[int], scenario, cfg: 
             # node 0's own vehicle (which node 0 never hears as a neighbour)
             nodes.append(GuidanceNode(settings, scenario, cfg, link, traffic=shared, traffic_owner=(k == 0),
                                       traffic_sources=frozenset(sysids[:1]) if k == 1 else frozenset(),
-                                      log_writer=writer))
+                                      log_writer=writer, batcher=batcher))
         for n in nodes:
             await n.start()
         logging.getLogger("apf_guidance.node").info("%d node(s) running: sysid %s", len(nodes),

@@ -38,7 +38,7 @@ class GuidanceSection(BaseModel):
     threat_radius_m: Positive = 0.5           # radius of an ADSB threat whose callsign is not in the config
     extrapolate: bool = True                  # move neighbours/threats forward by velocity x age
     setpoint_interval_request: bool = True    # ask the autopilot for LOCAL_POSITION_NED every T
-    log_every: Annotated[int, Field(ge=1)] = 1  # log every k-th tick (large single-process clusters)
+    log_every: Annotated[int, Field(ge=1)] = 5  # state log: every k-th tick (5: 10 Hz at T = 0.02 s)
 
 
 def load_guidance(scenario: Scenario) -> GuidanceSection:

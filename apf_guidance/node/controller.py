@@ -1,4 +1,4 @@
-"""The controller tick: world -> field (N = 1 plus neighbours) -> geofence -> acceleration setpoint. Pure.
+"""The controller tick: world -> field (B vehicles x their neighbours) -> geofence -> acceleration setpoints. Pure.
 
 Geofence rule (the paper's rectangular task area with altitude limits, shrunk by a margin): on each axis
 the velocity towards a face after this tick, ``v'``, may be at most the speed from which the vehicle can
@@ -73,14 +73,30 @@ class TickOutput:
     geofence_active: bool
 
 
+def tick_rows(pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray, goal_ned_m: np.ndarray, params: ApfParams,
+              obstacles: ObstacleSet, threats: Spheres, others_ned_m: np.ndarray, fence: Geofence | None,
+              margin_m: float, self_ids: np.ndarray | None = None,
+              others_ids: np.ndarray | None = None) -> tuple[FieldOutput, np.ndarray, np.ndarray]:
+    """The commanded accelerations of B vehicles (rows) at one instant, in one field call: the field's
+    components (B rows), the accelerations after the geofence rule (B,3) and, per row, whether the
+    geofence changed it. ``others_ned_m`` (K,3) is one neighbour list for all rows; with ``self_ids`` (B,)
+    and ``others_ids`` (K,) a row ignores the neighbour with its own id. ValueError on non-finite inputs."""
+    out = accelerations(pos_ned_m, vel_ned_mps, goal_ned_m, params, obstacles, threats, others_ned_m,
+                        self_ids, others_ids)
+    a = out.accel_mps2
+    clipped = np.zeros(len(a), dtype=bool)
+    if fence is not None:   # per row: the scalar rule costs ~5 us a row, less than numpy's overhead for B = 1
+        a = a.copy()
+        for i in range(len(a)):
+            a[i], clipped[i] = geofence_limit(pos_ned_m[i], vel_ned_mps[i], a[i], fence, margin_m, params.dt_s,
+                                              params.a_max_mps2)
+    return out, a, clipped
+
+
 def tick(pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray, goal_ned_m: np.ndarray, params: ApfParams,
          obstacles: ObstacleSet, threats: Spheres, others_ned_m: np.ndarray, fence: Geofence | None,
          margin_m: float) -> TickOutput:
     """The commanded acceleration for one vehicle; ValueError on non-finite inputs (from the field)."""
-    out = accelerations(pos_ned_m.reshape(1, 3), vel_ned_mps.reshape(1, 3), goal_ned_m.reshape(1, 3), params,
-                        obstacles, threats, others_ned_m)
-    a = out.accel_mps2[0]
-    clipped = False
-    if fence is not None:
-        a, clipped = geofence_limit(pos_ned_m, vel_ned_mps, a, fence, margin_m, params.dt_s, params.a_max_mps2)
-    return TickOutput(out, a, clipped)
+    out, a, clipped = tick_rows(pos_ned_m.reshape(1, 3), vel_ned_mps.reshape(1, 3), goal_ned_m.reshape(1, 3),
+                                params, obstacles, threats, others_ned_m, fence, margin_m)
+    return TickOutput(out, a[0], bool(clipped[0]))

@@ -63,6 +63,12 @@ class Mission:
                     tol: float) -> bool:
         if np.sum((own_pos - slots[self.index]) ** 2) >= tol * tol:
             return False
+        aligned = getattr(neighbours, "aligned", None)
+        if aligned is not None:      # the node's view: every vehicle's position at once (NaN: not fresh)
+            d = aligned(self.scenario.sysids) - slots
+            d2 = np.einsum("ij,ij->i", d, d)
+            d2[self.index] = 0.0
+            return bool(np.all(d2 < tol * tol))
         for k, sid in enumerate(self.scenario.sysids):
             if sid == self.sysid:
                 continue

@@ -57,27 +57,124 @@ def formation_crc(name: str) -> int:
 
 
 class NeighbourView:
-    """Read-only mapping sysid -> extrapolated swarm position of the fresh neighbours (built lazily)."""
+    """Read-only mapping sysid -> swarm position of the fresh neighbours at one instant: one snapshot of
+    the (possibly shared) swarm picture, used by every node that ticks at that instant."""
 
-    __slots__ = ("traffic", "now_s", "extrapolate")
+    __slots__ = ("ids", "pos", "_index", "_aligned")
 
     def __init__(self, traffic: Traffic, now_s: float, extrapolate: bool) -> None:
-        self.traffic, self.now_s, self.extrapolate = traffic, now_s, extrapolate
+        self.ids, self.pos = traffic.neighbour_snapshot(now_s, extrapolate)
+        self._index: dict[int, int] | None = None
+        self._aligned: tuple[Any, np.ndarray] | None = None
+
+    def _rows(self) -> dict[int, int]:
+        if self._index is None:
+            self._index = {int(s): k for k, s in enumerate(self.ids.tolist())}
+        return self._index
 
     def get(self, sysid: int, default: Any = None) -> Any:
-        tr = self.traffic.neighbours.get(sysid)
-        if tr is None or self.now_s - tr.t_s > self.traffic.neighbour_timeout_s:
-            return default
-        return tr.position_at(self.now_s, self.extrapolate)
+        k = self._rows().get(sysid)
+        return default if k is None else self.pos[k]
 
     def __contains__(self, sysid: object) -> bool:
-        return self.get(sysid) is not None
+        return sysid in self._rows()
 
     def __getitem__(self, sysid: int) -> np.ndarray:
-        p = self.get(sysid)
-        if p is None:
-            raise KeyError(sysid)
-        return p
+        return self.pos[self._rows()[sysid]]
+
+    def aligned(self, sysids: tuple[int, ...]) -> np.ndarray:
+        """(N,3) positions of ``sysids`` in that order, NaN where a vehicle is not fresh (cached)."""
+        if self._aligned is None or self._aligned[0] is not sysids:
+            rows = self._rows()
+            out = np.full((len(sysids), 3), np.nan)
+            for k, s in enumerate(sysids):
+                j = rows.get(s)
+                if j is not None:
+                    out[k] = self.pos[j]
+            self._aligned = (sysids, out)
+        return self._aligned[1]
+
+
+class TickBatcher:
+    """Runs the field ticks of a process's nodes. ``defer`` False (one node per process): each tick runs
+    at once, as a batch of one. ``defer`` True (many nodes in one process): the nodes whose fresh
+    LOCAL_POSITION_NED arrived in the same event-loop iteration register, and one ``call_soon`` callback
+    at the end of that iteration ticks them together: one vectorised field call per instant, then each
+    node applies its geofence and sends its own setpoint from its own telemetry (nothing is re-sent:
+    a node that did not receive fresh telemetry is not in the batch)."""
+
+    def __init__(self, defer: bool = False) -> None:
+        self.defer = defer
+        self._due: list[tuple[GuidanceNode, Any, float]] = []
+        self.batches = 0
+        self.rows = 0
+
+    def submit(self, node: GuidanceNode, st: Any, wall_rx: float) -> None:
+        if not self.defer:
+            self._run_group([(node, st, wall_rx)])
+            return
+        if not self._due:
+            asyncio.get_running_loop().call_soon(self._run)
+        self._due.append((node, st, wall_rx))
+
+    def _run(self) -> None:
+        due, self._due = self._due, []
+        groups: dict[tuple, list] = {}
+        for item in due:   # one field call per (instant, shared picture, scenario): the inputs are identical
+            n = item[0]
+            groups.setdefault((item[1].t_s, id(n.traffic), id(n.scenario), id(n.cfg)), []).append(item)
+        for group in groups.values():
+            self._run_group(group)
+
+    def _run_group(self, group: list[tuple[GuidanceNode, Any, float]]) -> None:
+        t0 = time.perf_counter()
+        node0, st0, _ = group[0]
+        now, cfg = st0.t_s, node0.cfg
+        view = NeighbourView(node0.traffic, now, cfg.extrapolate)
+        goals = [n._goal(st, view) for n, st, _ in group]
+        threats = node0.traffic.threat_spheres_at(now, cfg.extrapolate)
+        rows = list(range(len(group)))
+        res = self._field(group, rows, goals, view, threats)
+        if res is None:          # a bad input row: tick the others one by one, drop the bad one
+            for i in rows:
+                res1 = self._field(group, [i], goals, view, threats)
+                if res1 is None:
+                    group[i][0]._drop("bad_tick_input")
+                else:
+                    self._apply(group, [i], goals, res1, t0)
+            return
+        self._apply(group, rows, goals, res, t0)
+
+    @staticmethod
+    def _field(group: list, rows: list[int], goals: list, view: NeighbourView, threats: Spheres) -> Any:
+        node0 = group[rows[0]][0]
+        sc, cfg = node0.scenario, node0.cfg
+        if len(rows) == 1:
+            n, st, _ = group[rows[0]]
+            pos, vel, goal = st.pos_ned_m, st.vel_ned_mps, goals[rows[0]]
+            ids = n._self_ids
+        else:
+            pos = np.array([group[i][1].pos_ned_m for i in rows])
+            vel = np.array([group[i][1].vel_ned_mps for i in rows])
+            goal = np.array([goals[i] for i in rows])
+            ids = np.array([group[i][0].sysid for i in rows])
+        try:
+            return controller.tick_rows(pos.reshape(-1, 3), vel.reshape(-1, 3), goal.reshape(-1, 3), sc.params,
+                                        sc.obstacles, threats, view.pos, sc.geofence, cfg.geofence_margin_m,
+                                        ids, view.ids)
+        except ValueError:
+            return None
+
+    def _apply(self, group: list, rows: list[int], goals: list, res: Any, t0: float) -> None:
+        out, acc, clipped = res
+        # every setpoint leaves before any bookkeeping or logging
+        sent = [group[i][0]._send_setpoint(group[i][1], acc[k], group[i][2]) for k, i in enumerate(rows)]
+        dt = time.perf_counter() - t0
+        self.batches += 1
+        self.rows += len(rows)
+        for k, i in enumerate(rows):
+            n, st, _ = group[i]
+            n._after_tick(st, goals[i], out, k, acc[k], sent[k], bool(clipped[k]), dt)
 
 
 class TickStats:
@@ -109,7 +206,7 @@ class GuidanceNode:
     def __init__(self, settings: NodeSettings, scenario: Scenario, cfg: GuidanceSection, link: Link,
                  traffic: Traffic | None = None, traffic_owner: bool = True,
                  traffic_sources: frozenset[int] = frozenset(), log_writer: Any = None,
-                 wall: Callable[[], float] = time.perf_counter) -> None:
+                 wall: Callable[[], float] = time.perf_counter, batcher: TickBatcher | None = None) -> None:
         self.settings, self.scenario, self.cfg, self.link = settings, scenario, cfg, link
         self.sysid = settings.sysid
         self.params = scenario.params
@@ -143,8 +240,11 @@ class GuidanceNode:
         self._closed = False
         self._fence = scenario.geofence
         self._tick_threshold_s = 0.75 * self.params.dt_s
-        self._log_count = 0
-        self._neighbour_ids_logged: set[int] = set()
+        self.batcher = batcher or TickBatcher(defer=False)
+        self._self_ids = np.array([self.sysid])
+        # state logged every log_every-th tick; the phase differs by sysid, so that the nodes of one
+        # process do not all log in the same batch
+        self._log_count = self.sysid % cfg.log_every
 
     # ------------------------------------------------------------------------------------- reporting
     def now_s(self) -> float | None:
@@ -282,12 +382,11 @@ class GuidanceNode:
         if last is not None and st.t_s - last < self._tick_threshold_s:
             return
         self._last_tick_t = st.t_s
-        self._tick(st, wall)
+        self.batcher.submit(self, st, wall)
 
-    def _tick(self, st: Any, wall_rx: float) -> None:
+    def _goal(self, st: Any, view: NeighbourView) -> np.ndarray:
+        """The tick's first step: mission phase and schedule at the tick's instant -> this vehicle's goal."""
         now = st.t_s
-        t0 = time.perf_counter()
-        view = NeighbourView(self.traffic, now, self.cfg.extrapolate)
         vs = self.vehicle.status
         if not self._resumed and vs is not None:
             self._resumed = True
@@ -296,53 +395,52 @@ class GuidanceNode:
         goal = self.mission.update(now, st.pos_ned_m, view)
         if self.mission.events:
             self._flush_mission_events()
-        others = self.traffic.neighbour_positions(now, self.sysid, self.cfg.extrapolate)
-        c, r = self.traffic.threat_spheres(now, self.cfg.extrapolate)
-        threats = Spheres(c, r) if len(r) else Spheres()
-        try:
-            out = controller.tick(st.pos_ned_m, st.vel_ned_mps, goal, self.params, self.scenario.obstacles,
-                                  threats, others, self._fence, self.cfg.geofence_margin_m)
-        except ValueError:
-            self._drop("bad_tick_input")
-            return
-        a = out.accel_ned_mps2
-        sent = False
-        if self.vehicle.setpoints_allowed():
-            msg = self.link.mav.set_position_target_local_ned_encode(
-                int(st.t_s * 1000) & 0xFFFFFFFF, self.sysid, 1, controller.MAV_FRAME_LOCAL_NED,
-                controller.ACCEL_ONLY_TYPE_MASK, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-                float(a[0]), float(a[1]), float(a[2]), 0.0, 0.0)
-            self.link.send(msg)
-            t_sent = time.perf_counter()
-            sent = True
+        return goal
+
+    def _send_setpoint(self, st: Any, a: np.ndarray, wall_rx: float) -> bool:
+        """The setpoint of this fresh tick, if the vehicle manager allows one now; True if it left."""
+        if not self.vehicle.setpoints_allowed():
+            return False
+        self.link.send(self.link.mav.set_position_target_local_ned_encode(
+            int(st.t_s * 1000) & 0xFFFFFFFF, self.sysid, 1, controller.MAV_FRAME_LOCAL_NED,
+            controller.ACCEL_ONLY_TYPE_MASK, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+            float(a[0]), float(a[1]), float(a[2]), 0.0, 0.0))
+        self.stats.latency_s.append(time.perf_counter() - wall_rx)
+        return True
+
+    def _after_tick(self, st: Any, goal: np.ndarray, out: Any, row: int, a: np.ndarray, sent: bool,
+                    geofence_active: bool, compute_s: float) -> None:
+        """Bookkeeping after the setpoint left: stream continuity, statistics, the (decimated) state log."""
+        now = st.t_s
+        if sent:
             self.stats.setpoints += 1
-            self.stats.latency_s.append(t_sent - wall_rx)
-            if self._last_sp_t is None or now - self._last_sp_t > 3.0 * self.params.dt_s:
+            last = self._last_sp_t
+            if last is None or now - last > 3.0 * self.params.dt_s:
                 self._stream_since = now
-                if self._last_sp_t is None or now - self._last_sp_t > self.cfg.telemetry_timeout_s:
+                if last is None or now - last > self.cfg.telemetry_timeout_s:
                     self._gap_since_hb = True
-            elif self._last_sp_t is not None:
-                self.stats.max_gap_s = max(self.stats.max_gap_s, now - self._last_sp_t)
+            else:
+                self.stats.max_gap_s = max(self.stats.max_gap_s, now - last)
             self._last_sp_t = now
         else:
             self._stream_since = None
         self.stats.ticks += 1
-        self.stats.compute_s.append(time.perf_counter() - t0)
-        w = self.log_writer
-        if w is not None:
+        self.stats.compute_s.append(compute_s)
+        if self.log_writer is not None:
             self._log_count += 1
-            if self._log_count % self.cfg.log_every == 0:
-                self._log_tick(now, st, goal, out, a, sent, len(others))
+            if self._log_count >= self.cfg.log_every:
+                self._log_count = 0
+                self._log_tick(now, st, goal, out, row, a, sent, geofence_active)
 
-    def _log_tick(self, now: float, st: Any, goal: np.ndarray, out: Any, a: np.ndarray, sent: bool, k: int) -> None:
-        f = out.field
+    def _log_tick(self, now: float, st: Any, goal: np.ndarray, f: Any, row: int, a: np.ndarray, sent: bool,
+                  geofence_active: bool) -> None:
         try:
             self.log_writer.vehicle_states(now, [self.sysid], st.pos_ned_m, st.vel_ned_mps, goal, a, {
-                "attraction": f.attraction[0], "repulsion": f.repulsion[0], "interaction": f.interaction[0],
-                "friction": f.friction[0]})
-            if not sent or out.geofence_active:
+                "attraction": f.attraction[row], "repulsion": f.repulsion_obstacles[row] + f.repulsion_threats[row],
+                "interaction": f.interaction[row], "friction": f.friction[row]})
+            if not sent or geofence_active:
                 self.log_writer.json("/node/setpoint_flags", now, {"t_s": now, "sent": sent,
-                                                                   "geofence_active": bool(out.geofence_active)})
+                                                                   "geofence_active": geofence_active})
         except Exception:
             self._drop("log_error")
 

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..frames import GeoOrigin, geodetic_to_ned, ned_to_geodetic
+from ..obstacles import Spheres
 
 
 class AutopilotClock:
@@ -136,6 +137,12 @@ class Traffic:
         self.neighbours: dict[int, Track] = {}
         self.threats: dict[int, Track] = {}
         self.rejected = 0
+        # stacked copies of the tracks for the ticks, rebuilt lazily after a change (``_version``), and the
+        # last query's result: the nodes of one process that tick at the same instant share one of each
+        self._version = 0
+        self._stack: tuple | None = None
+        self._snap: tuple | None = None
+        self._threat_snap: tuple | None = None
 
     def update_neighbour(self, sysid: int, lat_e7: int, lon_e7: int, alt_mm: int, vx_cms: int, vy_cms: int,
                          vz_cms: int, now_s: float) -> bool:
@@ -146,6 +153,7 @@ class Traffic:
             return False
         pos = self.frame.geodetic_to_swarm(lat, lon, alt)
         self.neighbours[sysid] = Track(sysid, now_s, pos, np.array([vx_cms, vy_cms, vz_cms], float) * 0.01)
+        self._version += 1
         return True
 
     def update_threat(self, icao: int, callsign: str, lat_e7: int, lon_e7: int, alt_mm: int, heading_cdeg: int,
@@ -164,6 +172,7 @@ class Traffic:
         name = callsign.strip()
         radius = self.threat_radii_m.get(name, self.default_threat_radius_m)
         self.threats[icao] = Track(icao, now_s, self.frame.geodetic_to_swarm(lat, lon, alt), vel, radius, name)
+        self._version += 1
         return True
 
     def prune(self, now_s: float) -> list[tuple[str, Track]]:
@@ -173,23 +182,66 @@ class Traffic:
                                      ("threat", self.threats, self.threat_timeout_s)):
             for key in [k for k, tr in table.items() if now_s - tr.t_s > timeout]:
                 dropped.append((kind, table.pop(key)))
+        if dropped:
+            self._version += 1
         return dropped
+
+    def _stacked(self) -> tuple:
+        """(version, neighbour ids (K,), pos (K,3), vel (K,3), t (K,), the same for threats + radii)."""
+        if self._stack is None or self._stack[0] != self._version:
+            def stack(tracks: list[Track]) -> tuple:
+                k = len(tracks)
+                return (np.array([tr.pos_ned_m for tr in tracks], float).reshape(k, 3),
+                        np.array([tr.vel_ned_mps for tr in tracks], float).reshape(k, 3),
+                        np.array([tr.t_s for tr in tracks], float))
+            nb, th = list(self.neighbours.values()), list(self.threats.values())
+            ids = np.array([tr.key for tr in nb], dtype=np.int64)
+            self._stack = (self._version, ids, *stack(nb), *stack(th), np.array([tr.radius_m for tr in th], float))
+        return self._stack
+
+    @staticmethod
+    def _at(now_s: float, pos: np.ndarray, vel: np.ndarray, t: np.ndarray, timeout_s: float,
+            extrapolate: bool) -> tuple[np.ndarray, np.ndarray]:
+        """The fresh rows (mask) and their positions at ``now_s`` (moved on by velocity x age, at most 1 s)."""
+        age = now_s - t
+        fresh = age <= timeout_s
+        p = pos[fresh]
+        if extrapolate:
+            p = p + vel[fresh] * np.minimum(np.maximum(0.0, age[fresh]), 1.0)[:, None]
+        return fresh, p
+
+    def neighbour_snapshot(self, now_s: float, extrapolate: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """Every fresh neighbour at ``now_s``: sysids (K,) and swarm positions (K,3), read-only; computed
+        once per instant and shared by the nodes that tick then (each excludes its own sysid)."""
+        key = (now_s, extrapolate, self._version)
+        snap = self._snap
+        if snap is None or snap[0] != key:
+            st = self._stacked()
+            fresh, p = self._at(now_s, st[2], st[3], st[4], self.neighbour_timeout_s, extrapolate)
+            ids = st[1][fresh]
+            ids.flags.writeable = p.flags.writeable = False
+            snap = self._snap = (key, ids, p)
+        return snap[1], snap[2]
 
     def neighbour_positions(self, now_s: float, exclude: int, extrapolate: bool = True) -> np.ndarray:
         """(K,3) fresh neighbour positions (swarm frame), without vehicle ``exclude``."""
-        t = self.neighbour_timeout_s
-        rows = [tr.position_at(now_s, extrapolate) for k, tr in self.neighbours.items()
-                if k != exclude and now_s - tr.t_s <= t]
-        return np.array(rows) if rows else np.zeros((0, 3))
+        ids, pos = self.neighbour_snapshot(now_s, extrapolate)
+        return pos[ids != exclude]
 
     def threat_spheres(self, now_s: float, extrapolate: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """Fresh threats: centres (M,3) and radii (M,)."""
-        t = self.threat_timeout_s
-        fresh = [tr for tr in self.threats.values() if now_s - tr.t_s <= t]
-        if not fresh:
-            return np.zeros((0, 3)), np.zeros(0)
-        return (np.array([tr.position_at(now_s, extrapolate) for tr in fresh]),
-                np.array([tr.radius_m for tr in fresh]))
+        sph = self.threat_spheres_at(now_s, extrapolate)
+        return sph.centres_m, sph.radii_m
+
+    def threat_spheres_at(self, now_s: float, extrapolate: bool = True) -> Spheres:
+        """Fresh threats at ``now_s`` as the field's Spheres (computed once per instant, shared)."""
+        key = (now_s, extrapolate, self._version)
+        snap = self._threat_snap
+        if snap is None or snap[0] != key:
+            st = self._stacked()
+            fresh, c = self._at(now_s, st[5], st[6], st[7], self.threat_timeout_s, extrapolate)
+            snap = self._threat_snap = (key, Spheres(c, st[8][fresh]) if len(c) else Spheres())
+        return snap[1]
 
 
 class OwnPicture:
