@@ -17,6 +17,7 @@ import numpy as np
 from .autopilot import (
     ACC_BITS,
     ACCEPTED,
+    DENIED,
     FAILED,
     FORCE_BIT,
     POS_BITS,
@@ -38,6 +39,8 @@ MODE_NAMES = {STABILIZE: "STABILIZE", 1: "ACRO", ALT_HOLD: "ALT_HOLD", AUTO: "AU
               20: "GUIDED_NOGPS", 21: "SMART_RTL"}
 _HOLDING = {STABILIZE, ALT_HOLD, LOITER, POSHOLD, BRAKE}  # no pilot input here: these hover in place
 _TAKEOFF_MODES = {GUIDED, LOITER, ALT_HOLD, POSHOLD}
+_TAKEOFF_NEEDS_NAV_OK = {ALT_HOLD, POSHOLD}  # has_user_takeoff(must_navigate): only with param3 != 0
+_POS_CONTROLLED = {GUIDED, AUTO, RTL, LAND, LOITER, POSHOLD, BRAKE}
 _ARMABLE = {STABILIZE, ALT_HOLD, GUIDED, LOITER, POSHOLD, BRAKE, 1, 13}
 
 
@@ -58,11 +61,12 @@ class ArduPilotAutopilot(Autopilot):
 
     def heartbeat(self) -> tuple[int, int, int, int, int]:
         base = 1 | 16 | 64  # CUSTOM | STABILIZE | MANUAL_INPUT
-        if self.custom_mode in (GUIDED, AUTO, RTL, LAND, LOITER, POSHOLD, BRAKE):
+        landed = self._last_view is None or self._last_view.on_ground
+        # GUIDED_ENABLED while the horizontal position controller runs: armed, airborne, in a position mode
+        if self.armed and not landed and self.custom_mode in _POS_CONTROLLED:
             base |= 8
         if self.armed:
             base |= 128
-        landed = self._last_view is None or self._last_view.on_ground
         status = 5 if self.failsafe else (3 if landed else 4)  # CRITICAL / STANDBY / ACTIVE
         return 2, self.mav_autopilot, base, self.custom_mode, status
 
@@ -71,6 +75,8 @@ class ArduPilotAutopilot(Autopilot):
 
     # ------------------------------------------------------------------ modes
     def _enter(self, mode: int, t_s: float, view: VehicleView) -> int:
+        if mode == self.custom_mode:
+            return ACCEPTED  # Copter::set_mode returns at once when already in the mode
         if mode not in MODE_NAMES:
             return FAILED
         if mode == AUTO:
@@ -79,8 +85,7 @@ class ArduPilotAutopilot(Autopilot):
         if mode not in _HOLDING | {GUIDED, LAND, RTL}:
             self.text(SEV_CRITICAL, f"Mode change to {MODE_NAMES[mode]} failed: not supported by the emulator")
             return FAILED
-        if mode != self.custom_mode:
-            self.event("mode", f"mode {self.mode_name()} -> {MODE_NAMES[mode]}")
+        self.event("mode", f"mode {self.mode_name()} -> {MODE_NAMES[mode]}")
         self.custom_mode = mode
         self.failsafe = False
         self.sp_kind = "none"
@@ -90,20 +95,19 @@ class ArduPilotAutopilot(Autopilot):
             self._start_land(view, self.params["LAND_SPEED"] / 100.0)
         elif mode == RTL:
             self._start_rtl(view, self.params["RTL_ALT"] / 100.0)
-        elif view.on_ground:
-            self._hold_here(view)
         else:
             self._hold_here(view)
         return ACCEPTED
 
+    # _set_mode_common: without CUSTOM_MODE_ENABLED the command is invalid (DENIED); a refused mode FAILED
     def set_mode_command(self, base_mode: int, p2: float, p3: float, t_s: float, view: VehicleView) -> int:
-        if not base_mode & 1 or not 0 <= p2 < 256:
-            return FAILED
-        return self._enter(int(p2), t_s, view)
+        if not base_mode & 1:
+            return DENIED
+        return self._enter(int(p2), t_s, view) if 0 <= p2 < 2**32 else FAILED
 
     def set_mode_message(self, base_mode: int, custom_mode: int, t_s: float, view: VehicleView) -> int:
         if not base_mode & 1:
-            return FAILED
+            return DENIED
         return self._enter(int(custom_mode), t_s, view)
 
     # ------------------------------------------------------------------ arming and flight commands
@@ -112,18 +116,21 @@ class ArduPilotAutopilot(Autopilot):
             return f"Mode not armable ({self.mode_name()})"
         return None
 
+    def _forced(self, arm: bool, p2: float) -> bool:
+        return p2 == (2989.0 if arm else 21196.0)  # magic_force_arm_value / magic_force_disarm_value
+
     def _disarm_delay_s(self, landed_after_flight: bool) -> float:
-        if landed_after_flight and self.custom_mode == LAND:
+        if landed_after_flight and self.custom_mode in (LAND, RTL):  # LAND and RTL disarm on touchdown
             return 1.0
         return self.params["DISARM_DELAY"]
 
-    def takeoff(self, alt_param: float, t_s: float, view: VehicleView) -> int:
+    def takeoff(self, alt_param: float, t_s: float, view: VehicleView, p3: float = 0.0) -> int:
         if not self.armed:
             self.text(SEV_CRITICAL, "Takeoff failed: not armed")
             return FAILED
         if not view.on_ground or self.activity == "takeoff":
             return FAILED
-        if self.custom_mode not in _TAKEOFF_MODES:
+        if self.custom_mode not in _TAKEOFF_MODES or (self.custom_mode in _TAKEOFF_NEEDS_NAV_OK and p3 == 0):
             self.text(SEV_CRITICAL, f"Takeoff failed: not supported in {self.mode_name()}")
             return FAILED
         if not math.isfinite(alt_param) or alt_param <= -float(view.pos_ned_m[2]) or alt_param > 1000.0:
@@ -143,12 +150,16 @@ class ArduPilotAutopilot(Autopilot):
         self._start_land(view, self.params["LAND_SPEED"] / 100.0)
 
     def _tick_flavor(self, t_s: float, view: VehicleView) -> None:
-        if (self.custom_mode == GUIDED and self.activity == "external" and self.sp_kind in ("vel", "acc")
+        if (self.custom_mode == GUIDED and self.activity == "external" and self.sp_kind in ("vel", "acc", "posvel")
                 and t_s - self.last_sp_s > self.params["GUID_TIMEOUT"]):
-            self.event("guided_timeout", "GUID_TIMEOUT: no target, braking to hold")
-            self.text(SEV_INFO, "Guided: target timeout, holding position")
-            self.sp_kind = "none"
-            self._hold_here(view)
+            self.event("guided_timeout", "GUID_TIMEOUT: velocity/acceleration zeroed")
+            self.text(SEV_INFO, "Guided: target timeout, velocity and acceleration zeroed")
+            if self.sp_kind == "posvel":  # the position target stays; its feed-forward is dropped
+                self.target = Target(pos_ned_m=self.target.pos_ned_m, speed_cap_mps=self.v_max_mps, idle=False)
+                self.sp_kind = "pos"
+            else:
+                self.sp_kind = "none"
+                self._hold_here(view)
 
     # ------------------------------------------------------------------ guided targets
     def _stop_and_hold(self, view: VehicleView, why: str) -> str:
@@ -180,7 +191,7 @@ class ArduPilotAutopilot(Autopilot):
             pos = pos + view.pos_ned_m
         nan = np.full(3, np.nan)
         pos, vel, acc = (x if on else nan for x, on in ((pos, pos_on), (vel, vel_on), (acc, acc_on)))
-        self.sp_kind = "pos" if pos_on else ("vel" if vel_on else "acc")
+        self.sp_kind = ("posvel" if vel_on or acc_on else "pos") if pos_on else ("vel" if vel_on else "acc")
         self.last_sp_s = t_s
         if self.activity != "external":
             self.event("guided", f"guided {self.sp_kind} target")

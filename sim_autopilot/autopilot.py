@@ -243,20 +243,28 @@ class Autopilot:
         """A COMMAND_LONG/INT for this autopilot; the MAV_RESULT, or None if the emulator handles it."""
         self._last_view = view
         if cmd == 400:  # MAV_CMD_COMPONENT_ARM_DISARM
-            if not math.isfinite(p[0]) or p[0] not in (0.0, 1.0):
-                return DENIED
-            return self.arm_disarm(p[0] == 1.0, p[1] == FORCE_SET_MAGIC, t_s, view)
+            arm = self._arm_action(p[0])
+            if arm is None:
+                return UNSUPPORTED
+            return self.arm_disarm(arm, self._forced(arm, p[1]), t_s, view)
         if cmd == 176:  # MAV_CMD_DO_SET_MODE
             if not all(math.isfinite(x) for x in p[:3]):
                 return DENIED
-            return self.set_mode_command(int(p[0]), p[1], p[2], t_s, view)
+            return self.set_mode_command(int(p[0]) & 0xFF, p[1], p[2], t_s, view)
         if cmd == 22:  # MAV_CMD_NAV_TAKEOFF
-            return self.takeoff(p[6], t_s, view)
+            return self.takeoff(p[6], t_s, view, p[2])
         if cmd == 21:  # MAV_CMD_NAV_LAND
             return self.land(t_s, view)
         if cmd == 20:  # MAV_CMD_NAV_RETURN_TO_LAUNCH
             return self.rtl(t_s, view)
         return None
+
+    def _arm_action(self, p1: float) -> bool | None:
+        """ARM_DISARM param1: True arm, False disarm, None unsupported (ArduPilot: exactly 1 or 0)."""
+        return {1.0: True, 0.0: False}.get(p1) if math.isfinite(p1) else None
+
+    def _forced(self, arm: bool, p2: float) -> bool:
+        return p2 == FORCE_SET_MAGIC
 
     def set_mode_command(self, base_mode: int, p2: float, p3: float, t_s: float, view: VehicleView) -> int:
         raise NotImplementedError
@@ -264,7 +272,7 @@ class Autopilot:
     def set_mode_message(self, base_mode: int, custom_mode: int, t_s: float, view: VehicleView) -> int:
         raise NotImplementedError
 
-    def takeoff(self, alt_param: float, t_s: float, view: VehicleView) -> int:
+    def takeoff(self, alt_param: float, t_s: float, view: VehicleView, p3: float = 0.0) -> int:
         raise NotImplementedError
 
     def land(self, t_s: float, view: VehicleView) -> int:

@@ -39,6 +39,7 @@ from .network import (
     HOST,
     Decoder,
     LinkFaults,
+    ProtocolVersionMessage,
     VehicleEndpoint,
     load_signing_key,
     new_encoder,
@@ -55,11 +56,18 @@ M = mavlink
 PEER_GUIDANCE, PEER_GCS = 0, 1
 SETPOINT_LIMIT = {"pos": 1e5, "vel": 1e3, "acc": 1e3}  # larger values are rejected as bad input
 FLAVOR_TICK_HZ = 50.0
+PX4_BROADCAST_COMMANDS = (M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, M.MAV_CMD_REQUEST_PROTOCOL_VERSION)
 # Messages that can be streamed / requested, and the defaults (Hz) on every link.
 STREAMABLE = (M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
               M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
               M.MAVLINK_MSG_ID_HOME_POSITION, M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, M.MAVLINK_MSG_ID_GPS_RAW_INT,
               M.MAVLINK_MSG_ID_BATTERY_STATUS)
+# AUTOPILOT_VERSION capabilities both stacks set and the emulator implements (not claimed: FTP,
+# SET_ATTITUDE_TARGET, SET_POSITION_TARGET_GLOBAL_INT, SET_ACTUATOR_TARGET, FLIGHT_TERMINATION, TERRAIN).
+CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                | M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE | M.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY)
 # REQUEST_DATA_STREAM (ArduPilot only) stream ids -> message ids
 DATA_STREAMS = {2: (M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_GPS_RAW_INT),
                 6: (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED),
@@ -75,7 +83,6 @@ class Vehicle:
     ap: Autopilot
     offset_ned_m: np.ndarray  # EKF origin in the shared frame
     origin: GeoOrigin  # EKF origin, geodetic
-    home_shared_ned_m: np.ndarray
     enc: list  # encoders per peer (guidance, gcs)
     enc_relay: object
     decoder: Decoder
@@ -87,6 +94,7 @@ class Vehicle:
     applied_target: object = None
     last_setpoint: dict | None = None
     last_warn_s: float = -math.inf
+    rx_dropped: int = 0
     warned: Counter = field(default_factory=Counter)
     seen: dict = field(default_factory=dict)  # routed-packet dedupe: raw bytes -> sim time
 
@@ -161,7 +169,7 @@ class Emulator:
             ap = ap_cls(s, a_max_mps2=self.a_max, v_max_mps=self.v_max, home_alt_msl_m=float(alt),
                         failsafe_action=cfg.failsafe_action)
             ap.home_ned_m = home - offset
-            v = Vehicle(i, s, ap, offset, GeoOrigin(float(lat), float(lon), float(alt)), home,
+            v = Vehicle(i, s, ap, offset, GeoOrigin(float(lat), float(lon), float(alt)),
                         [new_encoder(s, 1, self.key, 0), new_encoder(s, 1, self.key, 1)], new_encoder(s, 1, self.key, 2),
                         None, [(HOST, cfg.base_port + s), gcs], [{}, {}], [{}, {}])
             v.decoder = Decoder(v.stats, self.key)
@@ -183,17 +191,19 @@ class Emulator:
             self._heap_seq += 1
             heapq.heappush(self._heap, (first, self._heap_seq, v.i, peer, msgid, g))
 
-    def _default_streams(self) -> None:
+    def _default_steps(self, msgid: int) -> int:
+        """Default interval (physics steps) of a streamed message on every link."""
         c = self.cfg
-        rates = {M.MAVLINK_MSG_ID_HEARTBEAT: 1.0, M.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
-                 M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: c.lpn_rate_hz, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: c.gpi_rate_hz,
-                 M.MAVLINK_MSG_ID_ATTITUDE: c.attitude_rate_hz, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
-                 M.MAVLINK_MSG_ID_HOME_POSITION: 0.5, M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: 1.0,
-                 M.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0, M.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5}
+        hz = {M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: c.lpn_rate_hz, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: c.gpi_rate_hz,
+              M.MAVLINK_MSG_ID_ATTITUDE: c.attitude_rate_hz, M.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+              M.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5}.get(msgid, 1.0)
+        return self._steps_of(hz)
+
+    def _default_streams(self) -> None:
         for v in self.vehicles:
             for peer in (PEER_GUIDANCE, PEER_GCS):
-                for msgid, hz in rates.items():
-                    self.set_interval(v, peer, msgid, self._steps_of(hz))
+                for msgid in STREAMABLE:
+                    self.set_interval(v, peer, msgid, self._default_steps(msgid))
 
     # ================================================================== physics
     def view(self, v: Vehicle) -> VehicleView:
@@ -289,7 +299,7 @@ class Emulator:
         vn, ve, vd = self.vel[i]
         return M.MAVLink_global_position_int_message(
             self.time_boot_ms, int(round(lat[i] * 1e7)), int(round(lon[i] * 1e7)), int(round(alt[i] * 1000)),
-            int(round(-(self.pos[i, 2] - v.home_shared_ned_m[2]) * 1000)), _i16(vn * 100), _i16(ve * 100), _i16(vd * 100),
+            int(round(-(self.pos[i, 2] - v.offset_ned_m[2] - v.ap.home_ned_m[2]) * 1000)), _i16(vn * 100), _i16(ve * 100), _i16(vd * 100),
             int(round(math.degrees(self.yaw[i]) * 100)) % 36000)
 
     @property
@@ -322,8 +332,10 @@ class Emulator:
         if msgid == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             return M.MAVLink_extended_sys_state_message(0, ap.landed_state())
         if msgid == M.MAVLINK_MSG_ID_HOME_POSITION:
-            lat, lon, alt = ned_to_geodetic(v.home_shared_ned_m, self.home)
-            h = v.home_shared_ned_m - v.offset_ned_m
+            h = ap.home_ned_m
+            lat, lon, alt = ned_to_geodetic(h + v.offset_ned_m, self.home)
+            if ap.flavor == "ardupilot":
+                h = (0.0, 0.0, 0.0)
             return M.MAVLink_home_position_message(int(round(float(lat) * 1e7)), int(round(float(lon) * 1e7)),
                                                    int(round(float(alt) * 1000)), h[0], h[1], h[2], [1.0, 0.0, 0.0, 0.0],
                                                    0.0, 0.0, 0.0, int(self.t_s * 1e6))
@@ -339,15 +351,12 @@ class Emulator:
         if msgid == M.MAVLINK_MSG_ID_BATTERY_STATUS:
             return M.MAVLink_battery_status_message(0, 1, 1, 2500, [4200, 4200, 4200] + [65535] * 7, -1, -1, -1, 100)
         if msgid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            caps = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-                    | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
-                    | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
-            caps |= (M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST if ap.flavor == "ardupilot"
-                     else M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE)
+            caps = CAPABILITIES | (M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST if ap.flavor == "ardupilot"
+                                   else M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE)
             sw = (1 << 24) | (15 << 16) | (0 << 8) | 255 if ap.flavor == "px4" else (4 << 24) | (5 << 16) | 255
             return M.MAVLink_autopilot_version_message(caps, sw, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, v.sysid, [0] * 18)
-        if msgid == M.MAVLINK_MSG_ID_PROTOCOL_VERSION:
-            return M.MAVLink_protocol_version_message(200, 100, 200, [0] * 8, [0] * 8)
+        if msgid == ProtocolVersionMessage.id and ap.flavor == "px4":
+            return ProtocolVersionMessage(200, 100, 200)
         return None
 
     def send_message(self, v: Vehicle, peer: int, msgid: int) -> None:
@@ -447,31 +456,45 @@ class Emulator:
             self._count(v, "unexpected_source")
             return
         self.stats["rx_datagrams"] += 1
-        before = sum(v.decoder.stats.values())
-        msgs = v.decoder.decode(data)
-        dropped = sum(v.decoder.stats.values()) - before
+        msgs, dropped = v.decoder.decode(data)
         if dropped:
             self.stats["rx_dropped"] += dropped
+            v.rx_dropped += dropped
             if self.t_s - v.last_warn_s >= 5.0:
                 v.last_warn_s = self.t_s
-                self.statustext(v, SEV_WARNING, f"sim: dropped bad packets ({sum(v.stats.values())} so far)")
+                self.statustext(v, SEV_WARNING, f"sim: dropped bad packets ({v.rx_dropped} so far)")
         for m in msgs:
             self.handle(v, m, peer, extra, raw_routed=False)
 
     def _target_ok(self, v: Vehicle, m, peer: int, extra) -> bool:
-        """Messages addressed to another system are routed (from the GCS) or dropped and counted."""
+        """Messages addressed to another system are routed (from the GCS) or dropped and counted.
+
+        Commands follow PX4's evaluate_target_ok: only REQUEST_AUTOPILOT_CAPABILITIES / REQUEST_PROTOCOL_VERSION
+        may be broadcast (target_system 0); any other command not addressed to (sysid, 1 or 0) is answered
+        FAILED and not executed. ArduPilot executes broadcast commands and ignores others silently.
+        """
         ts = getattr(m, "target_system", 0)
+        tc = getattr(m, "target_component", 0)
+        is_cmd = m.get_msgId() in (M.MAVLINK_MSG_ID_COMMAND_LONG, M.MAVLINK_MSG_ID_COMMAND_INT)
+        px4 = v.ap.flavor == "px4"
         if ts in (0, v.sysid):
-            tc = getattr(m, "target_component", 0)
             if tc not in (0, 1):
                 v.stats["other_component"] += 1
+                if is_cmd and px4:
+                    self._ack(v, m, m.command, FAILED, extra)
+                return False
+            if ts == 0 and is_cmd and px4 and m.command not in PX4_BROADCAST_COMMANDS:
+                v.stats["broadcast_command_refused"] += 1
+                self._ack(v, m, m.command, FAILED, extra)
                 return False
             return True
         other = self.by_sysid.get(ts)
         if other is not None and peer == PEER_GCS:
             self.handle(other, m, PEER_GCS, None, raw_routed=True)
-        else:
-            self._count(v, "wrong_target")
+            return False
+        self._count(v, "wrong_target")
+        if is_cmd and px4:
+            self._ack(v, m, m.command, FAILED, extra)
         return False
 
     def handle(self, v: Vehicle, m, peer: int, extra, raw_routed: bool) -> None:
@@ -527,61 +550,61 @@ class Emulator:
                         f"(mode {v.ap.mode_name()}, {'armed' if v.ap.armed else 'disarmed'})")
 
     def _engine_command(self, v, m, cmd: int, p: tuple, peer: int, extra) -> int:
+        px4 = v.ap.flavor == "px4"
+        msgid = int(round(p[0])) if math.isfinite(p[0]) else -1
         if cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
-            msgid, us = int(p[0]) if math.isfinite(p[0]) else -1, p[1]
-            if msgid not in STREAMABLE or not math.isfinite(us):
-                return DENIED if msgid >= 0 else FAILED
+            # Both stacks answer FAILED for a message they cannot stream; PX4 also refuses to change
+            # HEARTBEAT and any response target (param7) other than 0. No MESSAGE_INTERVAL is sent.
+            us = p[1]
+            if (msgid not in STREAMABLE or not math.isfinite(us)
+                    or (px4 and (msgid == M.MAVLINK_MSG_ID_HEARTBEAT or (math.isfinite(p[6]) and round(p[6]) != 0)))):
+                return FAILED
             if us == 0:
-                steps = self._default_interval(msgid)
+                steps = self._default_steps(msgid)
             elif us < 0:
                 steps = 0
             else:
                 steps = max(1, int(round(us * 1e-6 / self.dt_s)))
-            for pr in self._peers_for(peer, p[6]):
-                self.set_interval(v, pr, msgid, steps)
+            self.set_interval(v, peer, msgid, steps)
             return ACCEPTED
         if cmd == M.MAV_CMD_GET_MESSAGE_INTERVAL:
-            msgid = int(p[0]) if math.isfinite(p[0]) else -1
+            # interval_us: 0 = not available, -1 = disabled
+            if msgid not in STREAMABLE:
+                self._after_ack.append(M.MAVLink_message_interval_message(max(0, min(msgid, 65535)), 0))
+                return ACCEPTED if px4 else FAILED
             steps = v.streams[peer].get(msgid, 0)
-            self._after_ack.append(M.MAVLink_message_interval_message(msgid, int(steps * self.dt_s * 1e6) if steps else -1))
+            self._after_ack.append(M.MAVLink_message_interval_message(msgid, int(round(steps * self.dt_s * 1e6)) if steps else -1))
             return ACCEPTED
         if cmd == M.MAV_CMD_REQUEST_MESSAGE:
-            msgid = int(p[0]) if math.isfinite(p[0]) else -1
-            return self._one_shot(v, msgid, extra)
+            return self._one_shot(v, msgid)
         if cmd == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            return self._one_shot(v, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, extra)
-        if cmd == M.MAV_CMD_REQUEST_PROTOCOL_VERSION:
-            return self._one_shot(v, M.MAVLINK_MSG_ID_PROTOCOL_VERSION, extra)
+            return self._one_shot(v, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+        if cmd == M.MAV_CMD_REQUEST_PROTOCOL_VERSION and px4:  # ArduPilot has no PROTOCOL_VERSION
+            return self._one_shot(v, ProtocolVersionMessage.id)
         if cmd == M.MAV_CMD_GET_HOME_POSITION:
-            return self._one_shot(v, M.MAVLINK_MSG_ID_HOME_POSITION, extra)
+            return self._one_shot(v, M.MAVLINK_MSG_ID_HOME_POSITION)
         return UNSUPPORTED
 
-    def _default_interval(self, msgid: int) -> int:
-        c = self.cfg
-        hz = {M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: c.lpn_rate_hz, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: c.gpi_rate_hz,
-              M.MAVLINK_MSG_ID_ATTITUDE: c.attitude_rate_hz, M.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
-              M.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5}.get(msgid, 1.0)
-        return self._steps_of(hz)
-
-    def _peers_for(self, peer: int, response_target: float) -> tuple[int, ...]:
-        return (peer,)
-
-    def _one_shot(self, v, msgid: int, extra) -> int:
+    def _one_shot(self, v, msgid: int) -> int:
+        """REQUEST_MESSAGE: the message follows the ACK; unknown ids are DENIED (PX4) or FAILED (ArduPilot)."""
         msg = self.build(v, msgid)
         if msg is None:
-            return DENIED
+            return DENIED if v.ap.flavor == "px4" else FAILED
         self._after_ack.append(msg)
         return ACCEPTED
 
     def _on_SET_MODE(self, v, m, peer, extra) -> None:
         result = v.ap.set_mode_message(m.base_mode, m.custom_mode, self.t_s, self.view(v))
-        self._ack(v, m, M.MAVLINK_MSG_ID_SET_MODE, result, extra)
+        # PX4 turns SET_MODE into a DO_SET_MODE command, so its ACK says 176; ArduPilot ACKs "command" 11.
+        self._ack(v, m, M.MAV_CMD_DO_SET_MODE if v.ap.flavor == "px4" else M.MAVLINK_MSG_ID_SET_MODE, result, extra)
         self._event(v.sysid, "command", f"SET_MODE base {m.base_mode} custom {m.custom_mode} -> result {result}")
 
     def _on_SET_POSITION_TARGET_LOCAL_NED(self, v, m, peer, extra) -> None:
         mask = m.type_mask
         fields = {"pos": ((m.x, m.y, m.z), 1), "vel": ((m.vx, m.vy, m.vz), 8), "acc": ((m.afx, m.afy, m.afz), 64)}
         for name, (vals, bit) in fields.items():
+            if name == "vel" and v.ap.flavor == "ardupilot":
+                continue  # ArduPilot stops and holds on a bad velocity (flavour)
             for k, x in enumerate(vals):
                 if not mask & (bit << k) and not (math.isfinite(x) and abs(x) <= SETPOINT_LIMIT[name]):
                     self._count(v, "setpoint_not_finite_or_huge")

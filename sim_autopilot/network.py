@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import hashlib
 import random
+import struct
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -20,6 +21,28 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 HOST = "127.0.0.1"
 UNSIGNED_OK = frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
+
+
+class ProtocolVersionMessage(mavlink.MAVLink_message):
+    """PROTOCOL_VERSION (#300, common.xml), which pymavlink's ardupilotmega dialect lacks: encode-only.
+    CRC extra 217 is the one mavgen computes from the common.xml definition."""
+
+    id = 300
+    msgname = "PROTOCOL_VERSION"
+    fieldnames = ["version", "min_version", "max_version", "spec_version_hash", "library_version_hash"]
+    crc_extra = 217
+    unpacker = struct.Struct("<HHH8B8B")
+
+    def __init__(self, version: int, min_version: int, max_version: int) -> None:
+        super().__init__(self.id, self.msgname)
+        self._fieldnames = self.fieldnames
+        self.version, self.min_version, self.max_version = version, min_version, max_version
+        self.spec_version_hash = self.library_version_hash = [0] * 8
+
+    def pack(self, mav, force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.version, self.min_version, self.max_version,
+                                                                   *self.spec_version_hash, *self.library_version_hash),
+                          force_mavlink1=force_mavlink1)
 
 
 def load_signing_key(path: str | Path) -> bytes:
@@ -73,7 +96,8 @@ class Decoder:
             self.mav.signing.secret_key = key
             self.mav.signing.allow_unsigned_callback = lambda _mav, msg_id: msg_id in UNSIGNED_OK
 
-    def decode(self, data: bytes) -> list:
+    def decode(self, data: bytes) -> tuple[list, int]:
+        """(accepted messages, number of packets dropped) for one datagram."""
         mav = self.mav
         mav.buf = bytearray()
         mav.buf_index = 0
@@ -83,9 +107,11 @@ class Decoder:
             msgs = mav.parse_buffer(data) or []
         except Exception:  # noqa: BLE001 - any decoder failure is a malformed datagram
             self.stats["malformed"] += 1
-            return out
+            return out, 1
+        dropped = 0
         for m in msgs:
             if m.get_type() == "BAD_DATA":
+                dropped += 1
                 reason = str(getattr(m, "reason", ""))
                 if "signature" in reason.lower():
                     self.stats["signing_rejected"] += 1
@@ -99,7 +125,8 @@ class Decoder:
             out.append(m)
         if mav.buf_len() > 0:
             self.stats["truncated"] += 1
-        return out
+            dropped += 1
+        return out, dropped
 
 
 @dataclass(frozen=True)

@@ -67,7 +67,7 @@ class Px4Autopilot(Autopilot):
     def __init__(self, sysid: int, **kw) -> None:
         super().__init__(sysid, **kw)
         self.custom_mode = AUTO_LOITER
-        self.params = {"MAV_SYS_ID": float(sysid), "COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 0.0 if self.failsafe_action == "hold" else 4.0,
+        self.params = {"MAV_SYS_ID": float(sysid), "COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 4.0 if self.failsafe_action == "land" else 0.0,
                        "COM_DISARM_PRFLT": 10.0, "COM_DISARM_LAND": 2.0, "MIS_TAKEOFF_ALT": 2.5,
                        "MPC_TKO_SPEED": 1.5, "MPC_LAND_SPEED": 0.7, "RTL_RETURN_ALT": 30.0,
                        "MPC_XY_VEL_MAX": self.v_max_mps, "MPC_ACC_HOR_MAX": self.a_max_mps2}
@@ -77,13 +77,18 @@ class Px4Autopilot(Autopilot):
 
     # ------------------------------------------------------------------ reporting
     def heartbeat(self) -> tuple[int, int, int, int, int]:
+        # base_mode from the control-mode flags, as PX4's HEARTBEAT stream does since v1.12:
+        # manual input -> MANUAL_INPUT, attitude control -> STABILIZE, auto -> AUTO|GUIDED|STABILIZE.
+        # OFFBOARD sets only STABILIZE (17, armed 145), and only once a setpoint has arrived.
         main = (self.custom_mode >> 16) & 0xFF
         base = 1  # CUSTOM_MODE_ENABLED
-        if main in (MAIN_AUTO, MAIN_OFFBOARD):
-            base |= 4 | 8 | 16  # AUTO | GUIDED | STABILIZE
-        elif main == MAIN_POSCTL:
-            base |= 64 | 16 | 8
-        else:
+        if main == MAIN_AUTO:
+            base |= 4 | 8 | 16
+        elif main == MAIN_OFFBOARD:
+            base |= 16 if self.last_sp_s > -math.inf else 0
+        elif main == MAIN_ACRO:
+            base |= 64
+        else:  # MANUAL, STABILIZED, ALTCTL, POSCTL (multicopter: stabilised)
             base |= 64 | 16
         if self.armed:
             base |= 128
@@ -98,21 +103,27 @@ class Px4Autopilot(Autopilot):
         return t_s - self.last_sp_s <= STREAM_GAP_S and t_s - self.stream_start_s >= STREAM_WARMUP_S
 
     # ------------------------------------------------------------------ modes
+    def _cannot_run(self, mode: int, t_s: float) -> str | None:
+        """Why ``mode`` cannot run now (PX4's mode requirements), or None."""
+        if mode == OFFBOARD and not self.stream_ok(t_s):
+            return "no offboard signal"
+        if mode in _NEEDS_RC:
+            return "no RC"
+        if mode == AUTO_MISSION:
+            return "no mission"
+        return None
+
     def _enter(self, mode: int, t_s: float, view: VehicleView) -> int:
-        if mode == OFFBOARD:
-            if not self.stream_ok(t_s):
-                self.text(SEV_CRITICAL, "Switching to Offboard is currently not available: no offboard signal")
-                return TEMPORARILY_REJECTED
-        elif mode in _NEEDS_RC:
-            self.text(SEV_CRITICAL, f"Switching to {MODE_NAMES[mode]} is currently not available: no RC")
+        """Commander's user-mode intention: any mode while disarmed; while armed only a mode that can run."""
+        if mode == self.custom_mode:
+            return ACCEPTED  # TRANSITION_NOT_CHANGED: nothing is re-initialised
+        if mode not in MODE_NAMES:
             return TEMPORARILY_REJECTED
-        elif mode == AUTO_MISSION:
-            self.text(SEV_CRITICAL, "Mission rejected: no mission uploaded")
+        why = self._cannot_run(mode, t_s) if self.armed else None
+        if why is not None:
+            self.text(SEV_CRITICAL, f"Switching to {MODE_NAMES[mode]} is currently not available: {why}")
             return TEMPORARILY_REJECTED
-        elif mode not in MODE_NAMES:
-            return TEMPORARILY_REJECTED
-        if mode != self.custom_mode:
-            self.event("mode", f"mode {self.mode_name()} -> {MODE_NAMES[mode]}")
+        self.event("mode", f"mode {self.mode_name()} -> {MODE_NAMES[mode]}")
         self.custom_mode = mode
         self.failsafe = False
         if not self.armed:
@@ -131,31 +142,52 @@ class Px4Autopilot(Autopilot):
             self._hold_here(view)
         return ACCEPTED
 
+    @staticmethod
+    def decode_mode(base_mode: int, main: int, sub: int) -> int | None:
+        """Commander's DO_SET_MODE decoding: the packed custom mode, None for 'no change' (still ACCEPTED),
+        or -1 for an unsupported AUTO sub mode (TEMPORARILY_REJECTED)."""
+        if base_mode & 1:  # CUSTOM_MODE_ENABLED
+            if main == MAIN_AUTO:
+                if sub == 0:
+                    return AUTO_MISSION
+                return pack_mode(MAIN_AUTO, sub) if pack_mode(MAIN_AUTO, sub) in MODE_NAMES else -1
+            if main in (MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_ACRO, MAIN_OFFBOARD, MAIN_STABILIZED):
+                return pack_mode(main)  # POSCTL's sub modes other than SLOW are plain POSCTL
+            return None  # an unknown main mode changes nothing and is ACCEPTED
+        if base_mode & 4:  # AUTO
+            return AUTO_MISSION
+        if base_mode & 64:  # MANUAL_INPUT
+            return POSCTL if base_mode & 8 else pack_mode(MAIN_STABILIZED) if base_mode & 16 else pack_mode(MAIN_MANUAL)
+        return None
+
+    def _set_mode(self, base_mode: int, main: int, sub: int, t_s: float, view: VehicleView) -> int:
+        mode = self.decode_mode(base_mode, main, sub)
+        if mode is None:
+            return ACCEPTED
+        if mode < 0:
+            self.text(SEV_CRITICAL, "Unsupported auto mode")
+            return TEMPORARILY_REJECTED
+        return self._enter(mode, t_s, view)
+
     def set_mode_command(self, base_mode: int, p2: float, p3: float, t_s: float, view: VehicleView) -> int:
-        if not base_mode & 1:
-            return TEMPORARILY_REJECTED
-        main, sub = int(p2), int(p3)
-        if not (0 <= main <= 255 and 0 <= sub <= 255):
-            return TEMPORARILY_REJECTED
-        if main == MAIN_AUTO and sub == 0:
-            sub = SUB_LOITER
-        return self._enter(pack_mode(main, sub), t_s, view)
+        return self._set_mode(base_mode, int(p2) & 0xFF, int(p3) & 0xFF, t_s, view)
 
     def set_mode_message(self, base_mode: int, custom_mode: int, t_s: float, view: VehicleView) -> int:
-        if not base_mode & 1:
-            return TEMPORARILY_REJECTED
-        main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
-        if main == MAIN_AUTO and sub == 0:
-            sub = SUB_LOITER
-        return self._enter(pack_mode(main, sub), t_s, view)
+        return self._set_mode(base_mode, (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF, t_s, view)
 
     # ------------------------------------------------------------------ arming and flight commands
+    def _arm_action(self, p1: float) -> bool | None:
+        a = round(p1) if math.isfinite(p1) else -1  # PX4 rounds (lroundf)
+        return {1: True, 0: False}.get(a)
+
+    def _forced(self, arm: bool, p2: float) -> bool:
+        # 21196 forces a disarm; an arm from MAVLink runs the preflight checks regardless.
+        return not arm and math.isfinite(p2) and round(p2) == 21196
+
     def _arm_denied(self, view: VehicleView) -> str | None:
-        if self.custom_mode == OFFBOARD and not self.stream_ok(self._now):
-            return "no offboard signal"
         if self.custom_mode in (AUTO_LAND, AUTO_RTL):
             return f"arming not allowed in {self.mode_name()}"
-        return None
+        return self._cannot_run(self.custom_mode, self._now)
 
     _now = 0.0
 
@@ -168,46 +200,52 @@ class Px4Autopilot(Autopilot):
             self.activity = "external"
             self.target = self.sp_target
         elif self.custom_mode == AUTO_TAKEOFF:
-            self._start_takeoff(view, self.params["MIS_TAKEOFF_ALT"], self.params["MPC_TKO_SPEED"])
+            self._start_takeoff(view, self.pending_takeoff_m or self.params["MIS_TAKEOFF_ALT"],
+                                self.params["MPC_TKO_SPEED"])
+        elif self.custom_mode == AUTO_LAND:  # not reached (arming is refused), kept for completeness
+            self._start_land(view, self.params["MPC_LAND_SPEED"])
         else:
             self._hold_here(view)
+
+    pending_takeoff_m: float | None = None
 
     def _disarm_delay_s(self, landed_after_flight: bool) -> float:
         return self.params["COM_DISARM_LAND"] if landed_after_flight else self.params["COM_DISARM_PRFLT"]
 
-    def takeoff(self, alt_param: float, t_s: float, view: VehicleView) -> int:
-        if not self.armed:
-            self.text(SEV_CRITICAL, "Takeoff denied: disarmed")
-            return TEMPORARILY_REJECTED
+    def takeoff(self, alt_param: float, t_s: float, view: VehicleView, p3: float = 0.0) -> int:
+        """NAV_TAKEOFF selects AUTO.TAKEOFF (always allowed while disarmed: arming then takes off)."""
         min_rel = self.params["MIS_TAKEOFF_ALT"]
         if math.isfinite(alt_param):
             rel = alt_param - self.home_alt_msl_m
-            if rel < min_rel:
-                self.text(SEV_WARNING, "Using minimum takeoff altitude")
-                rel = min_rel
+            if rel < min_rel - 0.1:
+                self.text(SEV_WARNING, f"Using minimum takeoff altitude: {min_rel:.2f} m")
+            rel = max(rel, min_rel)
         else:
             rel = min_rel
         if rel > 1000.0:
             return TEMPORARILY_REJECTED
+        if rel < -float(view.pos_ned_m[2]):
+            self.text(SEV_CRITICAL, "Already higher than takeoff altitude")
+            rel = -float(view.pos_ned_m[2])
         if self.custom_mode != AUTO_TAKEOFF:
             self.event("mode", f"mode {self.mode_name()} -> AUTO.TAKEOFF")
         self.custom_mode = AUTO_TAKEOFF
-        self._start_takeoff(view, rel, self.params["MPC_TKO_SPEED"])
+        self.failsafe = False
+        self.pending_takeoff_m = rel
+        if self.armed:
+            self._start_takeoff(view, rel, self.params["MPC_TKO_SPEED"])
         return ACCEPTED
 
     def _takeoff_done(self, t_s: float, view: VehicleView) -> None:
         self.event("mode", "mode AUTO.TAKEOFF -> AUTO.LOITER (takeoff complete)")
         self.custom_mode = AUTO_LOITER
+        self.pending_takeoff_m = None
         self._hold_at_takeoff_target()
 
     def land(self, t_s: float, view: VehicleView) -> int:
-        if not self.armed:
-            return TEMPORARILY_REJECTED
         return self._enter(AUTO_LAND, t_s, view)
 
     def rtl(self, t_s: float, view: VehicleView) -> int:
-        if not self.armed:
-            return TEMPORARILY_REJECTED
         return self._enter(AUTO_RTL, t_s, view)
 
     def _rtl_arrived(self, t_s: float, view: VehicleView) -> None:
@@ -216,17 +254,29 @@ class Px4Autopilot(Autopilot):
     # ------------------------------------------------------------------ offboard
     def _tick_flavor(self, t_s: float, view: VehicleView) -> None:
         if self.custom_mode == OFFBOARD and t_s - self.last_sp_s > self.params["COM_OF_LOSS_T"]:
-            self.failsafe = True
-            if self.params["COM_OBL_RC_ACT"] == 4.0:
-                self.text(SEV_CRITICAL, "Failsafe activated: no offboard signal, landing")
-                self.event("failsafe", "offboard signal lost: land")
-                self.custom_mode = AUTO_LAND
-                self._start_land(view, self.params["MPC_LAND_SPEED"])
-            else:
-                self.text(SEV_CRITICAL, "Failsafe activated: no offboard signal, holding position")
-                self.event("failsafe", "offboard signal lost: hold position")
-                self.custom_mode = POSCTL
-                self._hold_here(view)
+            self._offboard_lost(view)
+
+    def _offboard_lost(self, view: VehicleView) -> None:
+        """COM_OBL_RC_ACT: the fallback becomes the user-intended mode (PX4 does not return to OFFBOARD)."""
+        act = int(self.params["COM_OBL_RC_ACT"])
+        self.failsafe = True
+        if act in (6, 7):  # terminate / disarm: motors off
+            self.text(SEV_CRITICAL, "Failsafe activated: no offboard signal, " + ("terminating" if act == 6 else "disarming"))
+            self.event("failsafe", "offboard signal lost: " + ("terminate" if act == 6 else "disarm"))
+            self._disarm("offboard loss failsafe")
+            return
+        mode, what = {1: (ALTCTL, "altitude mode"), 2: (pack_mode(MAIN_STABILIZED), "stabilized mode"),
+                      3: (AUTO_RTL, "return"), 4: (AUTO_LAND, "landing"),
+                      5: (AUTO_LOITER, "hold")}.get(act, (POSCTL, "position mode"))
+        self.text(SEV_CRITICAL, f"Failsafe activated: no offboard signal, {what}")
+        self.event("failsafe", f"offboard signal lost: {what}")
+        self.custom_mode = mode
+        if mode == AUTO_LAND:
+            self._start_land(view, self.params["MPC_LAND_SPEED"])
+        elif mode == AUTO_RTL:
+            self._start_rtl(view, self.params["RTL_RETURN_ALT"])
+        else:
+            self._hold_here(view)
 
     def setpoint(self, sp: Setpoint, t_s: float, view: VehicleView) -> str | None:
         if sp.frame not in (1, 8):

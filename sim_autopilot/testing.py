@@ -87,9 +87,10 @@ class Client:
         return self.wait("COMMAND_ACK", lambda a: a.command == cmd, timeout).result
 
     def set_mode(self, base_mode: int, custom_mode: int) -> int:
+        """SET_MODE; the result of its ACK (ArduPilot ACKs it as command 11, PX4 as DO_SET_MODE 176)."""
         self.drain()
         self.send(M.MAVLink_set_mode_message(self.sysid, base_mode, custom_mode))
-        return self.wait("COMMAND_ACK", lambda a: a.command == 11).result
+        return self.wait("COMMAND_ACK", lambda a: a.command in (11, 176)).result
 
     def setpoint(self, type_mask: int, pos=(0, 0, 0), vel=(0, 0, 0), acc=(0, 0, 0), frame: int = 1,
                  target: int | None = None, yaw: float = 0.0) -> None:

@@ -13,13 +13,13 @@ def test_guided_takeoff_targets_and_timeout(make_emulator, clients):
     assert (c.hb.autopilot, c.hb.custom_mode, c.hb.base_mode) == (3, 0, 81)
     assert c.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5) == M.MAV_RESULT_FAILED  # disarmed
     assert c.set_mode(1, 4) == 0  # SET_MODE GUIDED, acked with command 11
-    assert c.command(M.MAV_CMD_DO_SET_MODE, 0, 4) == M.MAV_RESULT_FAILED  # no CUSTOM_MODE_ENABLED
+    assert c.command(M.MAV_CMD_DO_SET_MODE, 0, 4) == M.MAV_RESULT_DENIED  # no CUSTOM_MODE_ENABLED: invalid
     assert c.command(M.MAV_CMD_DO_SET_MODE, 89, 4) == 0
     assert c.command(M.MAV_CMD_DO_SET_MODE, 1, 3) == M.MAV_RESULT_FAILED  # AUTO without a mission
     assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
     assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
     hb = c.wait("HEARTBEAT", lambda h: h.base_mode & 128)
-    assert hb.base_mode == 81 | 8 | 128 and hb.custom_mode == 4
+    assert hb.base_mode == 81 | 128 and hb.custom_mode == 4  # GUIDED_ENABLED only once airborne
     # targets are ignored while landed
     c.setpoint(VEL_ONLY, vel=(1, 0, 0))
     sim_wait(emu, 0.5)
@@ -29,6 +29,7 @@ def test_guided_takeoff_targets_and_timeout(make_emulator, clients):
     sim_wait(emu, 7.0)
     c.drain()
     assert abs(c.lpn().z + 4.0) < 0.1
+    assert c.wait("HEARTBEAT").base_mode == 81 | 8 | 128  # position controller active
     # velocity target, then silence: GUID_TIMEOUT (3 s) brakes and holds
     c.start_stream(0.1 / 6, lambda: {"type_mask": VEL_ONLY, "vel": (1.0, 0.5, 0.0)})
     sim_wait(emu, 4.0)

@@ -87,8 +87,6 @@ def test_message_interval(make_emulator, clients):
 def test_arm_offboard_exact_acceleration_and_failsafe(make_emulator, clients):
     emu, base = make_emulator(n=1, speedup=4.0)
     c = clients(base + 1)
-    assert c.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, float("nan")) == M.MAV_RESULT_TEMPORARILY_REJECTED
-    assert c.command(M.MAV_CMD_DO_SET_MODE, 1, 6) == M.MAV_RESULT_TEMPORARILY_REJECTED  # no setpoint stream
     assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
     assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED  # already armed: accepted
     c.wait("HEARTBEAT", lambda h: h.base_mode & 128)
@@ -97,11 +95,13 @@ def test_arm_offboard_exact_acceleration_and_failsafe(make_emulator, clients):
     c.wait("HEARTBEAT", lambda h: h.custom_mode == AUTO_TAKEOFF)
     c.wait("HEARTBEAT", lambda h: h.custom_mode == AUTO_LOITER, timeout=10)
     assert abs(c.lpn().z + 2.5) < 0.25
-    # setpoint stream: hover (zero acceleration) then OFFBOARD, with base_mode 157 (armed + flags)
+    # armed: OFFBOARD needs the setpoint stream first
+    assert c.command(M.MAV_CMD_DO_SET_MODE, 1, 6) == M.MAV_RESULT_TEMPORARILY_REJECTED
+    # setpoint stream: hover (zero acceleration) then OFFBOARD; base_mode 145 (armed + CUSTOM + STABILIZE)
     c.start_stream(0.02 / 4, lambda: {"type_mask": ACC_ONLY, "acc": (0, 0, 0)})
     sim_wait(emu, 1.5)
     assert c.command(M.MAV_CMD_DO_SET_MODE, 157, 6) == 0
-    c.wait("HEARTBEAT", lambda h: h.custom_mode == OFFBOARD)
+    assert c.wait("HEARTBEAT", lambda h: h.custom_mode == OFFBOARD).base_mode == 145
     # constant acceleration: LPN samples follow p0 + v0 t + a t^2 / 2 (float32 telemetry)
     a = np.array([0.4, -0.3, -0.1])
     c.start_stream(0.02 / 4, lambda: {"type_mask": ACC_ONLY, "acc": tuple(a)})
@@ -169,8 +169,8 @@ def test_preflight_auto_disarm_and_denials(make_emulator, clients):
     assert v.stats["wrong_target"] == 1 and v.stats["setpoint_not_finite_or_huge"] == 1
     assert v.stats["setpoint_unsupported_frame"] == 1
     assert np.all(emu.pos[0] == [0, 0, 0])
-    # mode command without CUSTOM_MODE_ENABLED is refused
-    assert c.command(M.MAV_CMD_DO_SET_MODE, 0, 3) == M.MAV_RESULT_TEMPORARILY_REJECTED
+    # mode command without CUSTOM_MODE_ENABLED or any base-mode flag: ACCEPTED, nothing changes (PX4 commander)
+    assert c.command(M.MAV_CMD_DO_SET_MODE, 0, 3) == M.MAV_RESULT_ACCEPTED and v.ap.custom_mode == AUTO_LOITER
     assert c.set_mode(1, POSCTL) == 0
     # commands from an unexpected source address are dropped and counted
     rogue = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

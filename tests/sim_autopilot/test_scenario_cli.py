@@ -55,7 +55,7 @@ def test_cli_scenario_relay_threats_origins_and_log(tmp_path):
                 continue
             if m.get_type() == "ADSB_VEHICLE":
                 threats.add(m.callsign)
-                assert m.flags & 64  # simulated
+                assert m.flags & 64 and m.flags & 16  # simulated, callsign valid
             elif m.get_srcSystem() != 2:
                 neighbours.add(m.get_srcSystem())
         assert neighbours == {1, 3} and threats == {"red"}
