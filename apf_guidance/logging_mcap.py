@@ -413,10 +413,8 @@ class RunLogWriter:
         n = len(ids)
         if n == 0:
             raise ValueError("vehicle_states needs at least one vehicle")
-        d = self.decimals
-        pos, vel = _rows(pos_ned_m, n, "pos_ned_m", d), _rows(vel_ned_mps, n, "vel_ned_mps", d)
-        goal, acc = _rows(goal_ned_m, n, "goal_ned_m", d), _rows(accel_ned_mps2, n, "accel_ned_mps2", d)
-        frc = {k: _rows(v, n, f"forces[{k}]", d) for k, v in (forces or {}).items()}
+        pos, vel, goal, acc, frc = self._state_rows(n, pos_ned_m, vel_ned_mps, goal_ned_m, accel_ned_mps2,
+                                                    forces or {})
         if self._cluster is None:
             self._cluster = n > 1
         t = float(t_s)
@@ -444,6 +442,27 @@ class RunLogWriter:
                 t, ids, np.asarray(pos, float),
                 None if goal is None else np.asarray(goal, float),
                 None if acc is None else np.asarray(acc, float), self.vehicle_diameter_m))
+
+    def _state_rows(self, n: int, pos: Any, vel: Any, goal: Any, acc: Any, forces: Mapping[str, Any]) -> tuple:
+        """The arrays of :meth:`vehicle_states` as rounded nested lists, checked and rounded in one pass
+        (on a non-finite value, per array, so that the error names it)."""
+        named = [("pos_ned_m", pos), ("vel_ned_mps", vel), ("goal_ned_m", goal), ("accel_ned_mps2", acc),
+                 *((f"forces[{k}]", v) for k, v in forces.items())]
+        present = [(name, a) for name, a in named if a is not None]
+        try:
+            stack = np.concatenate([np.asarray(a, dtype=float).reshape(n, 3) for _, a in present])
+        except ValueError:
+            stack = None
+        if stack is None or not np.isfinite(stack).all():
+            rows = {name: _rows(a, n, name, self.decimals) for name, a in present}   # raises, naming the array
+        else:
+            if self.decimals is not None:
+                stack = np.round(stack, self.decimals) + 0.0
+            flat = stack.tolist()
+            rows = {name: flat[k * n:(k + 1) * n] for k, (name, _) in enumerate(present)}
+        frc = {k: rows[f"forces[{k}]"] for k in forces}
+        return (rows.get("pos_ned_m"), rows.get("vel_ned_mps"), rows.get("goal_ned_m"), rows.get("accel_ned_mps2"),
+                frc)
 
     def threats(self, t_s: float, names: Iterable[str], pos_ned_m: np.ndarray, radii_m: np.ndarray) -> None:
         """Moving threats at ``t_s``: centres (M,3) NED and radii (M,); scene decimated."""

@@ -91,11 +91,15 @@ class _Proto(asyncio.DatagramProtocol):
         self.link.stats.tx_errors += 1
 
 
-def skip_frames(data: bytes, skip_ids: frozenset[int], keep_src: frozenset[int]) -> bytes:
+def skip_frames(data: bytes, skip_ids: frozenset[int], keep_src: frozenset[int],
+                only_ids: frozenset[int] | None = None, own: tuple[int, int] | None = None,
+                seq: Callable[[int], None] | None = None) -> bytes:
     """``data`` without the MAVLink frames whose message id is in ``skip_ids`` (unless their source
-    system is in ``keep_src``), found from the headers alone (no decode, no CRC): the many-vehicle
-    process uses it so that only one node decodes the swarm traffic. Anything that does not look like
-    a whole frame is kept for the parser (which counts it if it is bad)."""
+    system is in ``keep_src``) or, with ``only_ids``, not in ``only_ids``, found from the headers alone
+    (no decode, no CRC): the node decodes only the messages it uses, and in the many-vehicle process only
+    one node decodes the swarm traffic. ``seq`` is called with the sequence number of every frame from
+    ``own`` (sysid, compid), dropped or kept, in stream order. Anything that does not look like a whole
+    frame is kept for the parser (which counts it if it is bad)."""
     out = []
     i, n = 0, len(data)
     while i < n:
@@ -103,18 +107,26 @@ def skip_frames(data: bytes, skip_ids: frozenset[int], keep_src: frozenset[int])
         if stx == 0xFD and i + 10 <= n:
             flen = 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
             mid = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
-            src = data[i + 5]
+            sq, src, comp = data[i + 4], data[i + 5], data[i + 6]
         elif stx == 0xFE and i + 6 <= n:
             flen = 8 + data[i + 1]
-            mid, src = data[i + 5], data[i + 3]
+            mid, sq, src, comp = data[i + 5], data[i + 2], data[i + 3], data[i + 4]
         else:
             return data if i == 0 else b"".join(out) + data[i:]
         if i + flen > n:
             return b"".join(out) + data[i:]
-        if mid not in skip_ids or src in keep_src:
+        if seq is not None and (src, comp) == own:
+            seq(sq)
+        if (only_ids is None or mid in only_ids) and (mid not in skip_ids or src in keep_src):
             out.append(data[i:i + flen])
         i += flen
+    if len(out) == 1:
+        return out[0]
     return b"".join(out)
+
+
+# the messages the node acts on; the rest (ATTITUDE, SYS_STATUS, ...) is dropped before decoding
+NODE_MSG_IDS = frozenset({0, 32, 33, 49, 76, 77, 246})
 
 
 class UdpServerLink(Link):
@@ -126,6 +138,7 @@ class UdpServerLink(Link):
         self.peer: Any = None
         self.skip_ids: frozenset[int] = frozenset()     # see skip_frames
         self.keep_src: frozenset[int] = frozenset()
+        self.only_ids: frozenset[int] | None = NODE_MSG_IDS
         self._parser = make_mav(sysid, compid)
         self._transport: asyncio.DatagramTransport | None = None
         self._on_message: OnMessage | None = None
@@ -140,8 +153,10 @@ class UdpServerLink(Link):
         st = self.stats
         st.rx_datagrams += 1
         st.rx_bytes += len(data)
-        if self.skip_ids:
-            data = skip_frames(data, self.skip_ids, self.keep_src)
+        filtered = bool(self.skip_ids) or self.only_ids is not None
+        if filtered:    # the header pass also counts the own autopilot's sequence gaps, dropped frames included
+            data = skip_frames(data, self.skip_ids, self.keep_src, self.only_ids, (self.sysid, AUTOPILOT_COMPID),
+                               st.note_seq)
             if not data:
                 return
         try:
@@ -160,7 +175,8 @@ class UdpServerLink(Link):
             st.rx_messages += 1
             if msg.get_srcSystem() == self.sysid and msg.get_srcComponent() == AUTOPILOT_COMPID:
                 self.peer = addr
-                st.note_seq(msg.get_seq())
+                if not filtered:
+                    st.note_seq(msg.get_seq())
             cb(msg, wall, addr)
 
     def send(self, msg: Any) -> None:

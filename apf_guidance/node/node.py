@@ -99,7 +99,8 @@ class TickBatcher:
     """Runs the field ticks of a process's nodes. ``defer`` False (one node per process): each tick runs
     at once, as a batch of one. ``defer`` True (many nodes in one process): the nodes whose fresh
     LOCAL_POSITION_NED arrived in the same event-loop iteration register, and one ``call_soon`` callback
-    at the end of that iteration ticks them together: one vectorised field call per instant, then each
+    at the end of that iteration ticks them together: one vectorised field call (neighbours and threats
+    at the batch's newest autopilot time, each row without its own track), then each
     node applies its geofence and sends its own setpoint from its own telemetry (nothing is re-sent:
     a node that did not receive fresh telemetry is not in the batch)."""
 
@@ -120,16 +121,18 @@ class TickBatcher:
     def _run(self) -> None:
         due, self._due = self._due, []
         groups: dict[tuple, list] = {}
-        for item in due:   # one field call per (instant, shared picture, scenario): the inputs are identical
+        for item in due:   # one field call per shared picture and scenario
             n = item[0]
-            groups.setdefault((item[1].t_s, id(n.traffic), id(n.scenario), id(n.cfg)), []).append(item)
+            groups.setdefault((id(n.traffic), id(n.scenario), id(n.cfg)), []).append(item)
         for group in groups.values():
             self._run_group(group)
 
     def _run_group(self, group: list[tuple[GuidanceNode, Any, float]]) -> None:
         t0 = time.perf_counter()
-        node0, st0, _ = group[0]
-        now, cfg = st0.t_s, node0.cfg
+        node0 = group[0][0]
+        # the neighbours and threats at the newest autopilot time of the batch (the vehicles of one
+        # emulator or one swarm share it; a row whose LOCAL_POSITION_NED is older sees them as they are now)
+        now, cfg = max(item[1].t_s for item in group), node0.cfg
         view = NeighbourView(node0.traffic, now, cfg.extrapolate)
         goals = [n._goal(st, view) for n, st, _ in group]
         threats = node0.traffic.threat_spheres_at(now, cfg.extrapolate)

@@ -63,3 +63,23 @@ def test_skip_frames_drops_only_the_listed_ids_from_other_sources():
     assert skip_frames(data, frozenset({33}), frozenset({2})) == lpn + gpi2
     assert skip_frames(b"junk" + lpn, frozenset({33}), frozenset()) == b"junk" + lpn
     assert skip_frames(lpn[:7], frozenset({33}), frozenset()) == lpn[:7]
+
+
+def test_only_ids_drops_unused_messages_before_decoding_and_counts_sequence_gaps_in_order():
+    a, b = make_mav(1, 1), make_mav(2, 1)
+    att = a.attitude_encode(1, 0, 0, 0, 0, 0, 0).pack(a)          # seq 0 (not used by the node)
+    a.seq = 1
+    lpn = a.local_position_ned_encode(1, 0, 0, 0, 0, 0, 0).pack(a)  # seq 1
+    a.seq = 5                                                       # frames 2..4 lost on the way
+    hb = a.heartbeat_encode(2, 12, 1, 0, 3).pack(a)                 # seq 5
+    other = b.attitude_encode(1, 0, 0, 0, 0, 0, 0).pack(b)
+    seqs: list[int] = []
+    keep = frozenset({0, 32})
+    assert skip_frames(att + lpn + other + hb, frozenset(), frozenset(), keep, (1, 1), seqs.append) == lpn + hb
+    assert seqs == [0, 1, 5]
+    from apf_guidance.node.link import LinkStats
+
+    st = LinkStats()
+    for q in seqs:
+        st.note_seq(q)
+    assert st.rx_lost == 3
