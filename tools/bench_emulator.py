@@ -19,25 +19,7 @@ import time
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-
-def _free_base(n: int) -> int:
-    import random
-
-    for _ in range(100):
-        base = random.randrange(20000, 60000 - n - 2)
-        socks = []
-        try:
-            for k in range(n + 1):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", base + k))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise SystemExit("no free ports")
+from sim_autopilot.testing import free_base_port
 
 
 def _cpu_s(pid: int) -> float:
@@ -55,7 +37,7 @@ def main() -> None:
     ap.add_argument("--setpoint-rate", type=float, default=50.0)
     args = ap.parse_args()
     n = args.n
-    base = _free_base(n)
+    base = free_base_port(n + 1)  # the GCS port and one guidance port per vehicle
     cmd = [sys.executable, "-m", "sim_autopilot", "--n", str(n), "--base-port", str(base), "--vehicle-port-base", "0",
            "--relay-rate", str(args.relay_rate), "--stats-interval", "0"]
     if args.no_relay_batch:
