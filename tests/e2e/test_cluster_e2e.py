@@ -24,6 +24,9 @@ from apf_guidance.scenario import load_scenario
 REPO = Path(__file__).resolve().parents[2]
 CONFIGS = Path(__file__).resolve().parent / "configs"
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
+# the emulator's speed-up where the point of a test is not the per-process deployment in real time
+# (the autopilot failsafes, ages and timeouts are all in autopilot time, so they scale with it)
+SPEEDUP = 2.0
 
 
 def _spawn(tmp_path: Path, *args: str, timeout_s: float = 200) -> tuple[int, str]:
@@ -58,30 +61,29 @@ def test_formation_change_px4_per_vehicle_processes(tmp_path):
 
 def test_formation_change_ardupilot_single_process_per_vehicle_origins(tmp_path):
     rc, text = _spawn(tmp_path, "--n", "9", "--flavor", "ardupilot", "--single-process", "--origins",
-                      "per-vehicle", "--base-port", "31200")
+                      "per-vehicle", "--speedup", str(SPEEDUP), "--base-port", "31200")
     _assert_ok(rc, text, 9)
 
 
 def test_moving_threats(tmp_path):
     rc, text = _spawn(tmp_path, "--scenario", "configs/moving_threats.yaml", "--single-process",
-                      "--base-port", "32400")
+                      "--speedup", str(SPEEDUP), "--base-port", "32400")
     _assert_ok(rc, text, 9)
     table = text[text.index(" sysid  arrive_s"):]
     min_thr = [float(line.split()[5]) for line in table.splitlines()[1:10]]
     assert min(min_thr) > 0.25          # every UAV kept clear of both threats
 
 
-@pytest.mark.xfail(reason="100 nodes in one Python process plus the emulator overload the 2-core machine at "
-                          "speed-up 0.5: ticks fall behind and vehicles collide (see docs/cluster.md)", strict=False)
 def test_hundred_vehicles_single_process(tmp_path):
+    # real time: the many-vehicle process ticks its due vehicles in one vectorised field call
     rc, text = _spawn(tmp_path, "--scenario", str(CONFIGS / "hundred_short.yaml"), "--single-process",
-                      "--speedup", "0.5", "--base-port", "33600", "--emulator-arg=--relay-rate=5",
-                      "--timeout", "60", timeout_s=230)
+                      "--base-port", "33600", "--timeout", "60", timeout_s=200)
     _assert_ok(rc, text, 100)
+    assert len(list((tmp_path / "run").glob("node_*.mcap"))) == 100
 
 
-def _in_slots(g, sc, tol=0.5) -> bool:
-    slots = sc.formations[sc.schedule[-1].formation]
+def _in_slots(g, sc, tol=0.5, formation: str | None = None) -> bool:
+    slots = sc.formations[formation or sc.schedule[-1].formation]
     return all(s in g.pos and np.linalg.norm(g.pos[s] - slots[k]) < tol for k, s in enumerate(sc.sysids))
 
 
@@ -90,15 +92,15 @@ def test_pilot_takeover_is_not_fought_and_control_resumes(tmp_path, procs, gcs_f
     cfg = CONFIGS / "three_short.yaml"
     sc = load_scenario(cfg)
     g = gcs_factory(base)
-    procs.start("emulator", ["-m", "sim_autopilot", "--scenario", str(cfg), "--base-port", str(base), "-v"])
+    procs.start("emulator", ["-m", "sim_autopilot", "--scenario", str(cfg), "--base-port", str(base),
+                             "--speedup", str(SPEEDUP), "-v"])
     time.sleep(0.5)
     procs.start("nodes", ["-m", "apf_guidance.node.cli", "--sysid", "1-3", "--base-port", str(base),
                           "--config", str(cfg), "--arm", "-v"])
     g.wait(lambda: 2 in g.pos and g.pos[2][0] > 3.0, 40, "vehicle 2 under way")
     g.command(2, 176, 1, 4, 3)                     # the pilot selects AUTO.LOITER (Hold)
     g.wait(lambda: (g.mode.get(2, 0) >> 16) & 0xFF == 4, 5, "vehicle 2 in Hold")
-    t_takeover = time.monotonic()
-    g.poll(3.0)
+    g.poll(3.0 / SPEEDUP)
     held = g.pos[2].copy()
     g.poll(1.0)
     assert np.linalg.norm(g.pos[2] - held) < 0.3, "vehicle 2 kept moving under the pilot's Hold"
@@ -112,7 +114,8 @@ def test_pilot_takeover_is_not_fought_and_control_resumes(tmp_path, procs, gcs_f
     after = emu[emu.index("p2=4"):]
     assert not re.search(r"sysid 2 command: cmd (400|22) ", after)
     assert len(re.findall(r"sysid 2 command: cmd 176 p1=1 p2=6", after)) == 1     # the pilot's hand-back
-    assert time.monotonic() - t_takeover < 60
+    log = procs.log("nodes")
+    assert "sysid 2: control: in control" in log[log.index("sysid 2: takeover"):]   # flies again
 
 
 class _Proxy(threading.Thread):
@@ -203,3 +206,28 @@ def test_guidance_killed_mid_flight_fails_safe_then_cluster_completes(tmp_path, 
     g.wait(lambda: _in_slots(g, sc), 45, "all three at their slots after the restart")
     assert "failsafe" in procs.log("emulator")
     assert "resumed in flight" in procs.log("node2b")
+
+
+def test_set_formation_changes_the_formation_of_a_live_cluster(tmp_path, procs, gcs_factory):
+    base = 38400
+    cfg = CONFIGS / "three_formations.yaml"
+    sc = load_scenario(cfg)
+    g = gcs_factory(base)
+    procs.start("emulator", ["-m", "sim_autopilot", "--scenario", str(cfg), "--base-port", str(base),
+                             "--speedup", str(SPEEDUP), "-v"])
+    time.sleep(0.5)
+    procs.start("nodes", ["-m", "apf_guidance.node.cli", "--sysid", "1-3", "--base-port", str(base),
+                          "--config", str(cfg), "--arm", "-v"])
+    g.wait(lambda: _in_slots(g, sc, formation="line"), 60, "all three in the scheduled line")
+    p = subprocess.run([sys.executable, str(REPO / "tools" / "set_formation.py"), "column", "--config", str(cfg),
+                        "--base-port", str(base)], capture_output=True, text=True, cwd=REPO, timeout=60)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert p.stdout.count("ACCEPTED") == 3, p.stdout
+    g.wait(lambda: _in_slots(g, sc, formation="column"), 60, "all three in the commanded column")
+    log = procs.log("nodes")
+    for s in sc.sysids:
+        assert f"sysid {s}: formation: formation column commanded by ground station" in log
+    # a formation the config does not have is refused before anything is sent
+    bad = subprocess.run([sys.executable, str(REPO / "tools" / "set_formation.py"), "nope", "--config", str(cfg),
+                          "--base-port", str(base)], capture_output=True, text=True, cwd=REPO, timeout=60)
+    assert bad.returncode == 2
