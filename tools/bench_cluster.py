@@ -48,7 +48,11 @@ def node_stats(out: Path) -> list[dict]:
         rows.append({"sysid": int(f.stem.split("_")[1]), "rate_hz": (last["setpoints"] - first["setpoints"]) / dt if dt > 0 else 0,
                      "max_gap_s": last["max_gap_s"], "cpu_s": last["process_cpu_s"], "wall_s": dt,
                      "compute_p99_us": last.get("compute_p99_us", float("nan")),
-                     "latency_p99_us": last.get("latency_p99_us", float("nan")), "t0": t0, "run": run})
+                     "latency_p50_us": last.get("latency_p50_us", float("nan")),
+                     "latency_p99_us": last.get("latency_p99_us", float("nan")),
+                     "compute_p50_us": last.get("compute_p50_us", float("nan")),
+                     "batch_rows": last.get("batch_rows", 0) / max(1, last.get("batches", 0)),
+                     "t0": t0, "run": run})
     return rows
 
 
@@ -76,7 +80,10 @@ def bench_hundred(out: Path, base: int, scenario: str, speedup: float) -> None:
     rates = np.array([r["rate_hz"] for r in rows])
     print(f"{len(rows)} nodes: setpoint rate min {rates.min():.1f}, median {np.median(rates):.1f} Hz (simulated time; "
           f"x{speedup:g} in wall time); max gap {max(r['max_gap_s'] for r in rows) / 0.02:.1f} T; "
-          f"tick compute p99 (median over nodes) {np.median([r['compute_p99_us'] for r in rows]):.0f} us; "
+          f"tick time (one batched field call + the sends) p50/p99 (median over nodes) "
+          f"{np.median([r['compute_p50_us'] for r in rows]):.0f}/{np.median([r['compute_p99_us'] for r in rows]):.0f} us; "
+          f"in-node latency p50/p99 {np.median([r['latency_p50_us'] for r in rows]):.0f}/"
+          f"{np.median([r['latency_p99_us'] for r in rows]):.0f} us; mean batch {rows[0]['batch_rows']:.1f} vehicles; "
           f"process CPU {rows[0]['cpu_s']:.1f} s over {rows[0]['run'].t_s[-1] - rows[0]['run'].t_s[0]:.1f} s simulated")
 
 

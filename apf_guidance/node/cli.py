@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import gc
 import logging
 import signal
 import sys
@@ -152,6 +153,10 @@ async def run_nodes(args: argparse.Namespace, sysids: list[int], scenario, cfg: 
                                       log_writer=writer, batcher=batcher))
         for n in nodes:
             await n.start()
+        # the start-up objects (modules, configs, dialect tables) will live as long as the process: keep
+        # them out of the garbage collector's scans, so that a collection during a tick stays short
+        gc.collect()
+        gc.freeze()
         logging.getLogger("apf_guidance.node").info("%d node(s) running: sysid %s", len(nodes),
                                                     args.sysid)
         stop = asyncio.Event()

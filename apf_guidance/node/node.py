@@ -521,6 +521,8 @@ class GuidanceNode:
         try:
             self.log_writer.json("/node/timing", now, {"t_s": now, **self.stats.summary(),
                                                        "clock_rate": self.own.clock.rate,
+                                                       "batches": self.batcher.batches,
+                                                       "batch_rows": self.batcher.rows,
                                                        "process_cpu_s": time.process_time(),
                                                        "mission_t0_s": self.mission.t0_s})
             self.log_writer.json("/node/link", now, {"t_s": now, **self.link.stats.as_dict(),
