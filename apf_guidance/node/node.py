@@ -125,7 +125,12 @@ class TickBatcher:
             n = item[0]
             groups.setdefault((id(n.traffic), id(n.scenario), id(n.cfg)), []).append(item)
         for group in groups.values():
-            self._run_group(group)
+            try:
+                self._run_group(group)
+            except Exception as err:   # never let one batch stop the loop; its nodes send nothing this tick
+                log.error("batched tick failed: %r", err)
+                for n, _, _ in group:
+                    n._drop("error")
 
     def _run_group(self, group: list[tuple[GuidanceNode, Any, float]]) -> None:
         t0 = time.perf_counter()
