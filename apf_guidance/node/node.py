@@ -347,8 +347,13 @@ class GuidanceNode:
                 o = self.own.origin
                 self.report("origin", f"EKF origin {o.lat_deg:.7f} {o.lon_deg:.7f} {o.alt_m:.2f} m")
         elif mid == MSG_ACK:
-            if src == self.sysid:
+            # the autopilot sends its ACKs to every link: only one addressed to this node (or to all,
+            # as autopilots that leave the MAVLink 2 extension fields at 0 do) answers our command
+            if src == self.sysid and msg.target_system in (0, self.sysid) \
+                    and msg.target_component in (0, self.settings.compid):
                 self.commander.on_ack(msg.command, msg.result)
+            elif src == self.sysid:
+                self._drop("ack_for_other")
         elif mid == MSG_CMD_LONG:
             self._on_command(msg, addr)
 

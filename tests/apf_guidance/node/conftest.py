@@ -72,6 +72,7 @@ class FakeAutopilot:
         self.telemetry = True
         self.deny: dict[int, int] = {}
         self.ack = True
+        self.ack_target = (sysid, 191)   # whom the COMMAND_ACK is addressed to
         self._seen = 0
         self.takeoff_target: float | None = None
 
@@ -100,7 +101,7 @@ class FakeAutopilot:
                     elif m.command == 22:
                         self.takeoff_target = m.param7
                 if self.ack:
-                    self.deliver(self.mav.command_ack_encode(m.command, res, 0, 0, 3, 191))
+                    self.deliver(self.mav.command_ack_encode(m.command, res, 0, 0, *self.ack_target))
             elif kind == "SET_POSITION_TARGET_LOCAL_NED":
                 self.setpoint_times.append(self.t)
                 if self.armed and self.guided and self.takeoff_target is None:

@@ -162,6 +162,26 @@ async def test_command_timeout_retries_with_confirmation(make_node, scenario_fac
     await node.close()
 
 
+async def test_ack_addressed_to_another_link_is_not_ours(make_node):
+    """The autopilot sends each ACK to every link; one for the ground station must not answer our command."""
+    from apf_guidance.node.config import GuidanceSection
+
+    cfg = GuidanceSection(command_timeout_s=0.05, command_retries=1, start_timeout_s=0.0)
+    node, ap, link = make_node("px4", arm=True, cfg=cfg)
+    ap.ack_target = (255, 190)
+    await node.start()
+    await ap.run_for(2.0)
+    assert node.commander.acks == 0 and node.dropped.get("ack_for_other", 0) >= 1
+    assert any("no COMMAND_ACK" in t for _, _, t in node.events)
+    await node.close()
+    node, ap, link = make_node("px4", arm=True, cfg=cfg)
+    ap.ack_target = (0, 0)                    # extension fields left at 0: addressed to all
+    await node.start()
+    await ap.run_for(6.0)
+    assert node.commander.acks >= 1 and ap.armed
+    await node.close()
+
+
 async def test_formation_command_switches_goal_and_acks(make_node):
     from apf_guidance.node.node import formation_crc
 
