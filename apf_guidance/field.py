@@ -184,7 +184,7 @@ def _repulsion_rows(pos_m: np.ndarray, goal_m: np.ndarray, rows: np.ndarray, cle
 
 
 def _require_finite(name: str, arr: np.ndarray) -> None:
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise ValueError(f"field input {name!r} contains NaN or infinite values; refusing to compute a command")
 
 

@@ -72,13 +72,26 @@ def sphere_clearance(pos_m: np.ndarray, spheres: Spheres) -> tuple[np.ndarray, n
     return dist - spheres.radii_m[None, :], normal
 
 
+def _sphere_near_mask(pos_m: np.ndarray, spheres: Spheres, reach_m: float) -> np.ndarray:
+    reach = reach_m * (1.0 + 1e-9) + 1e-9
+    d2 = cdist(pos_m, spheres.centres_m, "sqeuclidean")
+    return (d2 <= (spheres.radii_m + reach) ** 2).any(axis=1)
+
+
+def _cylinder_near_mask(pos_m: np.ndarray, cylinders: Cylinders, reach_m: float) -> np.ndarray:
+    reach = reach_m * (1.0 + 1e-9) + 1e-9
+    d2 = cdist(pos_m[:, :2], cylinders.axes_ne_m, "sqeuclidean")
+    z = pos_m[:, 2:3]
+    near = ((d2 <= (cylinders.radii_m + reach) ** 2) & (z >= cylinders.tops_down_m - reach)
+            & (z <= cylinders.bottoms_down_m + reach))
+    return near.any(axis=1)
+
+
 def sphere_rows_near(pos_m: np.ndarray, spheres: Spheres, reach_m: float) -> np.ndarray:
     """Rows of ``pos_m`` (N,3) whose clearance to some sphere may be <= ``reach_m`` (conservative)."""
     if not len(spheres) or not len(pos_m):
         return np.zeros(0, dtype=np.intp)
-    reach = reach_m * (1.0 + 1e-9) + 1e-9
-    d2 = cdist(pos_m, spheres.centres_m, "sqeuclidean")
-    return np.flatnonzero(np.any(d2 <= (spheres.radii_m + reach) ** 2, axis=1))
+    return np.flatnonzero(_sphere_near_mask(pos_m, spheres, reach_m))
 
 
 def cylinder_rows_near(pos_m: np.ndarray, cylinders: Cylinders, reach_m: float) -> np.ndarray:
@@ -86,12 +99,7 @@ def cylinder_rows_near(pos_m: np.ndarray, cylinders: Cylinders, reach_m: float) 
     the clearance is at least the horizontal and at least the vertical distance to the solid)."""
     if not len(cylinders) or not len(pos_m):
         return np.zeros(0, dtype=np.intp)
-    reach = reach_m * (1.0 + 1e-9) + 1e-9
-    d2 = cdist(pos_m[:, :2], cylinders.axes_ne_m, "sqeuclidean")
-    z = pos_m[:, 2:3]
-    near = ((d2 <= (cylinders.radii_m + reach) ** 2) & (z >= cylinders.tops_down_m - reach)
-            & (z <= cylinders.bottoms_down_m + reach))
-    return np.flatnonzero(np.any(near, axis=1))
+    return np.flatnonzero(_cylinder_near_mask(pos_m, cylinders, reach_m))
 
 
 def cylinder_clearance(pos_m: np.ndarray, cylinders: Cylinders) -> tuple[np.ndarray, np.ndarray]:
@@ -114,20 +122,20 @@ def cylinder_clearance(pos_m: np.ndarray, cylinders: Cylinders) -> tuple[np.ndar
     out_vec = np.concatenate([radial * dh[..., None], dz[..., None]], axis=2)
     out_dist = np.hypot(dh, dz)
 
-    # Inside: depth to the side, top and bottom faces.
-    depth_side, depth_top, depth_bottom = radius - r_h, z - top, bottom - z
-    depth = np.minimum(depth_side, np.minimum(depth_top, depth_bottom))
-    up = np.broadcast_to(np.array([0.0, 0.0, -1.0]), out_vec.shape)
-    down = np.broadcast_to(np.array([0.0, 0.0, 1.0]), out_vec.shape)
-    side = np.concatenate([radial, np.zeros_like(r_h)[..., None]], axis=2)  # (N,M,3) for any M
-    in_normal = np.where((depth == depth_top)[..., None], up,
-                         np.where((depth == depth_bottom)[..., None], down, side))
-
-    inside = out_dist <= 0.0
     with np.errstate(invalid="ignore", divide="ignore"):
-        out_normal = np.where(out_dist[..., None] > 0.0, out_vec / out_dist[..., None], 0.0)
-    clearance = np.where(inside, -depth, out_dist)
-    normal = np.where(inside[..., None], in_normal, out_normal)
+        normal = np.where(out_dist[..., None] > 0.0, out_vec / out_dist[..., None], 0.0)
+    clearance = out_dist
+    inside = out_dist <= 0.0
+    if inside.any():   # rare (the field floors the clearance there): only then the depth to each face
+        depth_side, depth_top, depth_bottom = radius - r_h, z - top, bottom - z
+        depth = np.minimum(depth_side, np.minimum(depth_top, depth_bottom))
+        up = np.broadcast_to(np.array([0.0, 0.0, -1.0]), out_vec.shape)
+        down = np.broadcast_to(np.array([0.0, 0.0, 1.0]), out_vec.shape)
+        side = np.concatenate([radial, np.zeros_like(r_h)[..., None]], axis=2)  # (N,M,3) for any M
+        in_normal = np.where((depth == depth_top)[..., None], up,
+                             np.where((depth == depth_bottom)[..., None], down, side))
+        clearance = np.where(inside, -depth, out_dist)
+        normal = np.where(inside[..., None], in_normal, normal)
     return clearance, normal
 
 
@@ -147,8 +155,14 @@ class ObstacleSet:
         A cheap conservative filter (never misses a row whose clearance is <= ``reach_m``; may include a few
         more): the field computes clearances and normals only for these rows.
         """
-        return np.union1d(sphere_rows_near(pos_m, self.spheres, reach_m),
-                          cylinder_rows_near(pos_m, self.cylinders, reach_m))
+        if not len(pos_m) or not len(self):
+            return np.zeros(0, dtype=np.intp)
+        if not len(self.cylinders):
+            return np.flatnonzero(_sphere_near_mask(pos_m, self.spheres, reach_m))
+        near = _cylinder_near_mask(pos_m, self.cylinders, reach_m)
+        if len(self.spheres):
+            near |= _sphere_near_mask(pos_m, self.spheres, reach_m)
+        return np.flatnonzero(near)
 
     def clearance(self, pos_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Clearance (N,M) and outward normal (N,M,3) for all obstacles, spheres first."""

@@ -195,6 +195,10 @@ class Autopilot:
     def _arm_denied(self, view: VehicleView) -> str | None:
         return None
 
+    def prearm_ok(self, t_s: float) -> bool | None:
+        """Whether SYS_STATUS reports the pre-arm checks healthy; None: the flavour does not report it."""
+        return None
+
     def _after_arm(self, t_s: float, view: VehicleView) -> None:
         self._hold_here(view)
 

@@ -328,7 +328,10 @@ class Emulator:
             return M.MAVLink_attitude_message(self.time_boot_ms, math.atan2(right, g), -math.atan2(fwd, g), yaw, 0.0, 0.0, 0.0)
         if msgid == M.MAVLINK_MSG_ID_SYS_STATUS:
             sensors = 0x0020_802F  # gyro, accel, mag, abs pressure, GPS, motor outputs, AHRS
-            return M.MAVLink_sys_status_message(sensors, sensors, sensors, 200, 12600, -1, 100, 0, 0, 0, 0, 0, 0)
+            health = sensors
+            if ap.prearm_ok(self.t_s):  # PX4: health bit only (not present/enabled), as SYS_STATUS.hpp
+                health |= M.MAV_SYS_STATUS_PREARM_CHECK
+            return M.MAVLink_sys_status_message(sensors, sensors, health, 200, 12600, -1, 100, 0, 0, 0, 0, 0, 0)
         if msgid == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             return M.MAVLink_extended_sys_state_message(0, ap.landed_state())
         if msgid == M.MAVLINK_MSG_ID_HOME_POSITION:

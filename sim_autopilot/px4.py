@@ -55,9 +55,6 @@ MODE_NAMES = {POSCTL: "POSCTL", ALTCTL: "ALTCTL", OFFBOARD: "OFFBOARD", AUTO_TAK
               pack_mode(MAIN_ACRO): "ACRO"}
 _NEEDS_RC = {pack_mode(MAIN_MANUAL), pack_mode(MAIN_STABILIZED), pack_mode(MAIN_ACRO)}
 
-STREAM_GAP_S = 0.5  # a setpoint gap longer than this (below 2 Hz) restarts the stream
-STREAM_WARMUP_S = 1.0  # "at least 2 Hz for about 1 s" before OFFBOARD may be entered
-
 
 class Px4Autopilot(Autopilot):
     flavor = "px4"
@@ -72,7 +69,6 @@ class Px4Autopilot(Autopilot):
                        "MPC_TKO_SPEED": 1.5, "MPC_LAND_SPEED": 0.7, "RTL_RETURN_ALT": 30.0,
                        "MPC_XY_VEL_MAX": self.v_max_mps, "MPC_ACC_HOR_MAX": self.a_max_mps2}
         self.last_sp_s = -math.inf
-        self.stream_start_s = -math.inf
         self.sp_target = Target()
 
     # ------------------------------------------------------------------ reporting
@@ -99,8 +95,13 @@ class Px4Autopilot(Autopilot):
         return MODE_NAMES.get(self.custom_mode, f"0x{self.custom_mode:08x}")
 
     def stream_ok(self, t_s: float) -> bool:
-        """The offboard signal is present and has lasted long enough to enter OFFBOARD."""
-        return t_s - self.last_sp_s <= STREAM_GAP_S and t_s - self.stream_start_s >= STREAM_WARMUP_S
+        """The offboard signal is present: as PX4's OffboardChecks, a setpoint within COM_OF_LOSS_T.
+
+        PX4's docs ask for a >= 2 Hz stream for about a second first, but the check itself only looks at
+        the age of the last setpoint, so one setpoint followed at once by the mode switch (what MAVSDK's
+        ``offboard.set_*()`` then ``offboard.start()`` does) is accepted.
+        """
+        return t_s - self.last_sp_s <= self.params["COM_OF_LOSS_T"]
 
     # ------------------------------------------------------------------ modes
     def _cannot_run(self, mode: int, t_s: float) -> str | None:
@@ -185,9 +186,18 @@ class Px4Autopilot(Autopilot):
         return not arm and math.isfinite(p2) and round(p2) == 21196
 
     def _arm_denied(self, view: VehicleView) -> str | None:
+        return self.arm_blocker(self._now)
+
+    def arm_blocker(self, t_s: float) -> str | None:
+        """Why arming in the current mode would fail now, or None (PX4's can_arm for the current mode)."""
         if self.custom_mode in (AUTO_LAND, AUTO_RTL):
             return f"arming not allowed in {self.mode_name()}"
-        return self._cannot_run(self.custom_mode, self._now)
+        return self._cannot_run(self.custom_mode, t_s)
+
+    def prearm_ok(self, t_s: float) -> bool | None:
+        """SYS_STATUS's MAV_SYS_STATUS_PREARM_CHECK health bit: PX4 sets it when the health report's
+        can_arm_mode_flags include the current navigation state (SYS_STATUS.hpp)."""
+        return self.arm_blocker(t_s) is None
 
     _now = 0.0
 
@@ -291,8 +301,6 @@ class Px4Autopilot(Autopilot):
         if sp.frame == 8:  # BODY_NED: rotate vel/acc by heading; position is not used
             pos = np.full(3, np.nan)
             vel, acc = rotate_yaw(vel, view.yaw_rad), rotate_yaw(acc, view.yaw_rad)
-        if t_s - self.last_sp_s > STREAM_GAP_S:
-            self.stream_start_s = t_s
         self.last_sp_s = t_s
         self.sp_target = Target(tuple(pos.tolist()), tuple(vel.tolist()), tuple(acc.tolist()),
                                 speed_cap_mps=self.v_max_mps, idle=False)
