@@ -35,6 +35,9 @@ class EmulatorConfig(BaseModel):
     lpn_rate_hz: NonNeg = 50.0
     gpi_rate_hz: NonNeg = 10.0
     attitude_rate_hz: NonNeg = 10.0
+    gcs_lpn_rate_hz: NonNeg = 1.0  # the GCS link's defaults: PX4's normal-mode stream rates
+    gcs_gpi_rate_hz: NonNeg = 5.0
+    gcs_attitude_rate_hz: NonNeg = 15.0
     relay_rate_hz: NonNeg = 10.0  # neighbours' GLOBAL_POSITION_INT on each guidance link
     relay_range_m: Pos | None = None  # radio range; None: unlimited
     relay_batch: bool = True  # pack a tick's relayed messages into one datagram per link

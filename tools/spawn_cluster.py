@@ -28,6 +28,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from apf_guidance.frames import GeoOrigin, geodetic_to_ned  # noqa: E402
+from apf_guidance.node.link import skip_frames  # noqa: E402
 from apf_guidance.scenario import ScenarioError, load_scenario  # noqa: E402
 
 DEFAULT_BY_N = {9: "configs/formation_change.yaml", 100: "configs/hundred_uavs.yaml"}
@@ -102,6 +103,9 @@ class Children:
             p._logfile.close()  # type: ignore[attr-defined]
 
 
+PROGRESS_MSG_IDS = frozenset({33, 253})
+
+
 class Progress:
     """Live view from the GCS link: GLOBAL_POSITION_INT of every vehicle, in the swarm frame."""
 
@@ -129,6 +133,10 @@ class Progress:
                 data = self.sock.recv(65536)
             except BlockingIOError:
                 break
+            # decode only what the progress view uses (GLOBAL_POSITION_INT, STATUSTEXT), found from the headers
+            data = skip_frames(data, frozenset(), frozenset(), PROGRESS_MSG_IDS)
+            if not data:
+                continue
             for m in self.mav.parse_buffer(data) or []:
                 mid = m.get_msgId()
                 if mid == 33:
