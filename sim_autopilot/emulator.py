@@ -191,19 +191,24 @@ class Emulator:
             self._heap_seq += 1
             heapq.heappush(self._heap, (first, self._heap_seq, v.i, peer, msgid, g))
 
-    def _default_steps(self, msgid: int) -> int:
-        """Default interval (physics steps) of a streamed message on every link."""
+    def _default_steps(self, msgid: int, peer: int = PEER_GUIDANCE) -> int:
+        """Default interval (physics steps) of a streamed message on a link. The guidance link streams
+        at the configured rates (a companion link, like PX4's onboard mode); the GCS link at the rates of
+        PX4's normal mode (LOCAL_POSITION_NED 1 Hz, GLOBAL_POSITION_INT 5 Hz, ATTITUDE 15 Hz by default),
+        so a ground station is not flooded with the controller's 50 Hz stream."""
         c = self.cfg
-        hz = {M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: c.lpn_rate_hz, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: c.gpi_rate_hz,
-              M.MAVLINK_MSG_ID_ATTITUDE: c.attitude_rate_hz, M.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
-              M.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5}.get(msgid, 1.0)
+        gcs = peer == PEER_GCS
+        hz = {M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: c.gcs_lpn_rate_hz if gcs else c.lpn_rate_hz,
+              M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: c.gcs_gpi_rate_hz if gcs else c.gpi_rate_hz,
+              M.MAVLINK_MSG_ID_ATTITUDE: c.gcs_attitude_rate_hz if gcs else c.attitude_rate_hz,
+              M.MAVLINK_MSG_ID_HOME_POSITION: 0.5, M.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5}.get(msgid, 1.0)
         return self._steps_of(hz)
 
     def _default_streams(self) -> None:
         for v in self.vehicles:
             for peer in (PEER_GUIDANCE, PEER_GCS):
                 for msgid in STREAMABLE:
-                    self.set_interval(v, peer, msgid, self._default_steps(msgid))
+                    self.set_interval(v, peer, msgid, self._default_steps(msgid, peer))
 
     # ================================================================== physics
     def view(self, v: Vehicle) -> VehicleView:
@@ -563,7 +568,7 @@ class Emulator:
                     or (px4 and (msgid == M.MAVLINK_MSG_ID_HEARTBEAT or (math.isfinite(p[6]) and round(p[6]) != 0)))):
                 return FAILED
             if us == 0:
-                steps = self._default_steps(msgid)
+                steps = self._default_steps(msgid, peer)
             elif us < 0:
                 steps = 0
             else:
