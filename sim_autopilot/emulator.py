@@ -21,7 +21,7 @@ import random
 import sys
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -147,6 +147,9 @@ class Emulator:
         self.threats = ThreatField(tuple(threats), dt_threat, self.home)
         self.truth = TruthMonitor(tuple(sysids), body_m, obstacles, geofence)
         self.events: list[tuple[float, int, str, str]] = []
+        # simulated seconds from a setpoint's time_boot_ms (the telemetry it was computed from, for clients
+        # that stamp it so, like apf-guidance) to its arrival here: the whole loop delay as the vehicle sees it
+        self.setpoint_age_s: deque[float] = deque(maxlen=20000)
         self.steps = 0
         self.t_s = 0.0
         self._heap: list = []
@@ -620,6 +623,9 @@ class Emulator:
         if not mask & 1024 and not math.isfinite(m.yaw):
             self._count(v, "setpoint_not_finite_or_huge")
             return
+        age = self.t_s - m.time_boot_ms * 1e-3
+        if 0.0 <= age < 10.0:
+            self.setpoint_age_s.append(age)
         sp = Setpoint(mask, m.coordinate_frame, fields["pos"][0], fields["vel"][0], fields["acc"][0], m.yaw, m.yaw_rate)
         why = v.ap.setpoint(sp, self.t_s, self.view(v))
         if why is not None:
@@ -704,7 +710,13 @@ class Emulator:
         rx = sum(c for v in self.vehicles for k, c in v.stats.items() if k.startswith("rx_"))
         tx = sum(v.endpoint.tx_packets for v in self.vehicles if v.endpoint is not None)
         drops = ", ".join(f"{k} {c}" for k, c in sorted(total.items())) or "none"
-        return f"sim_autopilot t={self.t_s:.1f}s vehicles={self.n} rx_msgs={rx} tx_datagrams={tx} dropped: {drops}"
+        age = ""
+        if self.setpoint_age_s:
+            a = np.fromiter(self.setpoint_age_s, float) * 1e3
+            age = (f" setpoint_age_ms p50={np.percentile(a, 50):.0f} p99={np.percentile(a, 99):.0f}"
+                   f" max={a.max():.0f}")
+        return (f"sim_autopilot t={self.t_s:.1f}s vehicles={self.n} rx_msgs={rx} tx_datagrams={tx}{age}"
+                f" dropped: {drops}")
 
     def stop(self) -> None:
         self._stop = True
