@@ -137,8 +137,10 @@ async def run_nodes(args: argparse.Namespace, sysids: list[int], scenario, cfg: 
             lp = _log_path(args.log, sid, many)
             writer = None
             if lp is not None:
+                # the 3D scene at 2 Hz: a node's log is mostly for plots; the emulator's truth log has the
+                # cluster's scene (at 10 Hz it was a third of the logging cost of the 100-node process)
                 writer = RunLogWriter(lp, f"node:{sid}", {"sysid": sid, "connect": url, "arm": args.arm,
-                                                          "config": str(scenario.source)})
+                                                          "config": str(scenario.source)}, scene_period_s=0.5)
                 writer.scenario(scenario)
                 writers.append(writer)
             link = open_link(sid, args.compid, url, args.baud)

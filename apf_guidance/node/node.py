@@ -24,7 +24,6 @@ import logging
 import math
 import time
 import zlib
-from collections import deque
 from collections.abc import Callable
 from typing import Any
 
@@ -185,12 +184,35 @@ class TickBatcher:
             n._after_tick(st, goals[i], out, k, acc[k], sent[k], bool(clipped[k]), dt)
 
 
+class Samples:
+    """The last ``keep`` samples in a numpy ring buffer: O(1) append, one partition for all percentiles
+    (a deque converted for every summary cost the 100-node process ~7 % of its CPU)."""
+
+    __slots__ = ("buf", "n", "i")
+
+    def __init__(self, keep: int) -> None:
+        self.buf = np.zeros(keep)
+        self.n = 0
+        self.i = 0
+
+    def append(self, x: float) -> None:
+        self.buf[self.i] = x
+        self.i = (self.i + 1) % len(self.buf)
+        self.n = min(self.n + 1, len(self.buf))
+
+    def __len__(self) -> int:
+        return self.n
+
+    def values(self) -> np.ndarray:
+        return self.buf[:self.n] if self.n < len(self.buf) else self.buf
+
+
 class TickStats:
     """Loop timing: tick compute time and telemetry-in -> setpoint-out latency (wall seconds)."""
 
     def __init__(self, keep: int = 4096) -> None:
-        self.latency_s: deque[float] = deque(maxlen=keep)
-        self.compute_s: deque[float] = deque(maxlen=keep)
+        self.latency_s = Samples(keep)
+        self.compute_s = Samples(keep)
         self.ticks = 0
         self.setpoints = 0
         self.max_gap_s = 0.0     # largest autopilot-time gap between successive setpoints
@@ -198,10 +220,11 @@ class TickStats:
     def summary(self) -> dict[str, float]:
         out: dict[str, float] = {"ticks": self.ticks, "setpoints": self.setpoints, "max_gap_s": self.max_gap_s}
         for name, d in (("latency", self.latency_s), ("compute", self.compute_s)):
-            if d:
-                a = np.fromiter(d, float) * 1e6
-                out[f"{name}_p50_us"], out[f"{name}_p99_us"] = float(np.percentile(a, 50)), float(np.percentile(a, 99))
-                out[f"{name}_max_us"] = float(a.max())
+            if len(d):
+                a = d.values()
+                p50, p99 = np.percentile(a, (50, 99)) * 1e6
+                out[f"{name}_p50_us"], out[f"{name}_p99_us"] = float(p50), float(p99)
+                out[f"{name}_max_us"] = float(a.max()) * 1e6
         return out
 
 
@@ -503,13 +526,17 @@ class GuidanceNode:
                                                       self.mission.step, status))
 
     async def _heartbeat_loop(self) -> None:
+        self._heartbeat()
+        await asyncio.sleep(self.cfg.heartbeat_period_s * ((self.sysid % 50) / 50.0))   # spread over the period
         while True:
             self._heartbeat()
             await asyncio.sleep(self.cfg.heartbeat_period_s)
 
     async def _watchdog(self) -> None:
         period = min(0.05, self.cfg.telemetry_timeout_s / 5)
-        next_stats = time.monotonic() + 1.0
+        # the 1 Hz statistics of the nodes of one process at different instants (phase by sysid): all at
+        # once, 100 summaries stalled the event loop ~0.1 s every second and queued everyone's telemetry
+        next_stats = time.monotonic() + 1.0 + (self.sysid % 50) / 50.0
         while True:
             await asyncio.sleep(period)
             wall = self.wall()
