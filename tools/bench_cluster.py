@@ -66,7 +66,17 @@ def bench_nine(out: Path, base: int) -> list[dict]:
               f"in-node latency p99 {r['latency_p99_us']:.0f} us")
     rates = [r["rate_hz"] for r in rows]
     print(f"rate min/median {min(rates):.1f}/{np.median(rates):.1f} Hz; max gap {max(r['max_gap_s'] for r in rows) / 0.02:.1f} T")
+    print(setpoint_age(out))
     return rows
+
+
+def setpoint_age(out: Path) -> str:
+    """The emulator's last stats line's setpoint age (whole loop delay, socket queues included)."""
+    log = out / "emulator.log"
+    lines = [ln for ln in log.read_text().splitlines() if "setpoint_age_ms" in ln] if log.exists() else []
+    if not lines:
+        return "setpoint age: not reported"
+    return "emulator: setpoint age (ms) " + lines[-1].split("setpoint_age_ms ")[1].split(" dropped")[0]
 
 
 def bench_hundred(out: Path, base: int, scenario: str, speedup: float) -> None:
@@ -85,6 +95,7 @@ def bench_hundred(out: Path, base: int, scenario: str, speedup: float) -> None:
           f"in-node latency p50/p99 {np.median([r['latency_p50_us'] for r in rows]):.0f}/"
           f"{np.median([r['latency_p99_us'] for r in rows]):.0f} us; mean batch {rows[0]['batch_rows']:.1f} vehicles; "
           f"process CPU {rows[0]['cpu_s']:.1f} s over {rows[0]['run'].t_s[-1] - rows[0]['run'].t_s[0]:.1f} s simulated")
+    print(setpoint_age(out))
 
 
 def compare(rows: list[dict], scenario: str) -> None:
