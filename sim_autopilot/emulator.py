@@ -21,7 +21,7 @@ import random
 import sys
 import threading
 import time
-from collections import Counter, deque
+from collections import Counter
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -147,9 +147,10 @@ class Emulator:
         self.threats = ThreatField(tuple(threats), dt_threat, self.home)
         self.truth = TruthMonitor(tuple(sysids), body_m, obstacles, geofence)
         self.events: list[tuple[float, int, str, str]] = []
-        # simulated seconds from a setpoint's time_boot_ms (the telemetry it was computed from, for clients
-        # that stamp it so, like apf-guidance) to its arrival here: the whole loop delay as the vehicle sees it
-        self.setpoint_age_s: deque[float] = deque(maxlen=20000)
+        # simulated time from a setpoint's time_boot_ms (the telemetry it was computed from, for clients
+        # that stamp it so, like apf-guidance) to its arrival here: the whole loop delay as the vehicle sees
+        # it. A whole-run histogram in 1 ms bins (ages of 0-10 s).
+        self.setpoint_age_hist = np.zeros(10001, dtype=np.int64)
         self.steps = 0
         self.t_s = 0.0
         self._heap: list = []
@@ -623,9 +624,9 @@ class Emulator:
         if not mask & 1024 and not math.isfinite(m.yaw):
             self._count(v, "setpoint_not_finite_or_huge")
             return
-        age = self.t_s - m.time_boot_ms * 1e-3
-        if 0.0 <= age < 10.0:
-            self.setpoint_age_s.append(age)
+        age_ms = round(self.t_s * 1000.0) - m.time_boot_ms
+        if 0 <= age_ms <= 10000:
+            self.setpoint_age_hist[age_ms] += 1
         sp = Setpoint(mask, m.coordinate_frame, fields["pos"][0], fields["vel"][0], fields["acc"][0], m.yaw, m.yaw_rate)
         why = v.ap.setpoint(sp, self.t_s, self.view(v))
         if why is not None:
@@ -711,10 +712,10 @@ class Emulator:
         tx = sum(v.endpoint.tx_packets for v in self.vehicles if v.endpoint is not None)
         drops = ", ".join(f"{k} {c}" for k, c in sorted(total.items())) or "none"
         age = ""
-        if self.setpoint_age_s:
-            a = np.fromiter(self.setpoint_age_s, float) * 1e3
-            age = (f" setpoint_age_ms p50={np.percentile(a, 50):.0f} p99={np.percentile(a, 99):.0f}"
-                   f" max={a.max():.0f}")
+        cum = np.cumsum(self.setpoint_age_hist)
+        if cum[-1]:
+            p50, p99 = (int(np.searchsorted(cum, q * cum[-1])) for q in (0.5, 0.99))
+            age = f" setpoint_age_ms p50={p50} p99={p99} max={int(np.flatnonzero(self.setpoint_age_hist)[-1])}"
         return (f"sim_autopilot t={self.t_s:.1f}s vehicles={self.n} rx_msgs={rx} tx_datagrams={tx}{age}"
                 f" dropped: {drops}")
 
