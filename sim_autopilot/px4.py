@@ -101,7 +101,7 @@ class Px4Autopilot(Autopilot):
         the age of the last setpoint, so one setpoint followed at once by the mode switch (what MAVSDK's
         ``offboard.set_*()`` then ``offboard.start()`` does) is accepted.
         """
-        return t_s - self.last_sp_s <= self.params["COM_OF_LOSS_T"]
+        return t_s - self.last_sp_s < self.params["COM_OF_LOSS_T"]
 
     # ------------------------------------------------------------------ modes
     def _cannot_run(self, mode: int, t_s: float) -> str | None:
