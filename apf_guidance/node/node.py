@@ -438,7 +438,7 @@ class GuidanceNode:
         if not self.vehicle.setpoints_allowed():
             return False
         self.link.send(self.link.mav.set_position_target_local_ned_encode(
-            int(st.t_s * 1000) & 0xFFFFFFFF, self.sysid, 1, controller.MAV_FRAME_LOCAL_NED,
+            round(st.t_s * 1000) & 0xFFFFFFFF, self.sysid, 1, controller.MAV_FRAME_LOCAL_NED,
             controller.ACCEL_ONLY_TYPE_MASK, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
             float(a[0]), float(a[1]), float(a[2]), 0.0, 0.0))
         self.stats.latency_s.append(time.perf_counter() - wall_rx)
@@ -526,7 +526,6 @@ class GuidanceNode:
                                                       self.mission.step, status))
 
     async def _heartbeat_loop(self) -> None:
-        self._heartbeat()
         await asyncio.sleep(self.cfg.heartbeat_period_s * ((self.sysid % 50) / 50.0))   # spread over the period
         while True:
             self._heartbeat()
