@@ -20,6 +20,7 @@ import math
 import os
 import socket
 import struct
+import sys
 
 import pytest
 
@@ -85,6 +86,7 @@ def _inet_sockets() -> list[tuple[str, str, int, int]]:
 
 
 @pytest.mark.timeout(120)
+@pytest.mark.skipif(sys.platform != "linux", reason="Linux only: mavsdk is installed only on Linux (manylinux wheels) and the test reads /proc")
 async def test_mavsdk_flies_px4_flavour(make_emulator):
     if MISSING is not None:
         pytest.fail(f"mavsdk is not installed ({MISSING}); pip install -e '.[test]' installs it")
