@@ -716,7 +716,8 @@ class Emulator:
         if cum[-1]:
             p50, p99 = (int(np.searchsorted(cum, q * cum[-1])) for q in (0.5, 0.99))
             age = f" setpoint_age_ms p50={p50} p99={p99} max={int(np.flatnonzero(self.setpoint_age_hist)[-1])}"
-        return (f"sim_autopilot t={self.t_s:.1f}s vehicles={self.n} rx_msgs={rx} tx_datagrams={tx}{age}"
+        lag = f" lag_max_ms={self.lag_steps_max * self.dt_s * 1000.0 / self.cfg.speedup:.0f}"
+        return (f"sim_autopilot t={self.t_s:.1f}s vehicles={self.n} rx_msgs={rx} tx_datagrams={tx}{age}{lag}"
                 f" dropped: {drops}")
 
     def stop(self) -> None:
