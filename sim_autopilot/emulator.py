@@ -201,11 +201,11 @@ class Emulator:
         PX4's normal mode (LOCAL_POSITION_NED 1 Hz, GLOBAL_POSITION_INT 5 Hz, ATTITUDE 15 Hz by default),
         so a ground station is not flooded with the controller's 50 Hz stream."""
         c = self.cfg
-        gcs = peer == PEER_GCS
-        hz = {M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: c.gcs_lpn_rate_hz if gcs else c.lpn_rate_hz,
-              M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: c.gcs_gpi_rate_hz if gcs else c.gpi_rate_hz,
-              M.MAVLINK_MSG_ID_ATTITUDE: c.gcs_attitude_rate_hz if gcs else c.attitude_rate_hz,
-              M.MAVLINK_MSG_ID_HOME_POSITION: 0.5, M.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5}.get(msgid, 1.0)
+        lpn, gpi, att = ((c.gcs_lpn_rate_hz, c.gcs_gpi_rate_hz, c.gcs_attitude_rate_hz) if peer == PEER_GCS
+                         else (c.lpn_rate_hz, c.gpi_rate_hz, c.attitude_rate_hz))
+        hz = {M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: lpn, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: gpi,
+              M.MAVLINK_MSG_ID_ATTITUDE: att, M.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+              M.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5}.get(msgid, 1.0)
         return self._steps_of(hz)
 
     def _default_streams(self) -> None:

@@ -276,6 +276,9 @@ class GuidanceNode:
         # state logged every log_every-th tick; the phase differs by sysid, so that the nodes of one
         # process do not all log in the same batch
         self._log_count = self.sysid % cfg.log_every
+        # the same for the periodic work (heartbeat, 1 Hz statistics): offset by this fraction of a period,
+        # so that the nodes of one process do not all do it in one event-loop iteration
+        self._phase = (self.sysid % 50) / 50.0
 
     # ------------------------------------------------------------------------------------- reporting
     def now_s(self) -> float | None:
@@ -526,16 +529,15 @@ class GuidanceNode:
                                                       self.mission.step, status))
 
     async def _heartbeat_loop(self) -> None:
-        await asyncio.sleep(self.cfg.heartbeat_period_s * ((self.sysid % 50) / 50.0))   # spread over the period
+        await asyncio.sleep(self.cfg.heartbeat_period_s * self._phase)
         while True:
             self._heartbeat()
             await asyncio.sleep(self.cfg.heartbeat_period_s)
 
     async def _watchdog(self) -> None:
         period = min(0.05, self.cfg.telemetry_timeout_s / 5)
-        # the 1 Hz statistics of the nodes of one process at different instants (phase by sysid): all at
-        # once, 100 summaries stalled the event loop ~0.1 s every second and queued everyone's telemetry
-        next_stats = time.monotonic() + 1.0 + (self.sysid % 50) / 50.0
+        # phased: all at once, 100 summaries stalled the event loop ~0.1 s every second
+        next_stats = time.monotonic() + 1.0 + self._phase
         while True:
             await asyncio.sleep(period)
             wall = self.wall()
