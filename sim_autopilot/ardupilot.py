@@ -1,9 +1,9 @@
 """ArduCopter flavour: numbered custom modes (GUIDED = 4), GUIDED targets only while armed and airborne,
 GUID_TIMEOUT for velocity/acceleration targets (then brake and hold), refusals answered FAILED.
 
-Behaviour follows ArduCopter as described in /work/shared/mavlink-facts.md (GCS_MAVLink_Copter.cpp,
-mode_guided.cpp, takeoff.cpp): NAV_TAKEOFF's param7 is the altitude above home in metres and works only
-armed, landed and in a takeoff-capable mode; targets in frames 1/7/8/9 with the allowed field mixes
+Behaviour follows ArduCopter (GCS_MAVLink_Copter.cpp, mode_guided.cpp, takeoff.cpp) as described in
+../shared/mavlink-facts.md (beside this repository): NAV_TAKEOFF's param7 is the altitude above home in
+metres and works only armed, landed and in a takeoff-capable mode; targets in frames 1/7/8/9 with the allowed field mixes
 (pos, vel, acc, pos+vel, vel+acc, pos+vel+acc); any other mix, FORCE, a bad frame or a bad value makes
 the vehicle stop and hold (``mode_guided.init(true)``).
 """

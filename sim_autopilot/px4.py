@@ -1,7 +1,8 @@
 """PX4 flavour: custom modes packed as main (bits 16-23) and sub mode (bits 24-31), OFFBOARD entry checks,
 COM_OF_LOSS_T offboard-loss failsafe, COM_DISARM_PRFLT / COM_DISARM_LAND auto-disarm.
 
-Behaviour follows PX4 as described in /work/shared/mavlink-facts.md (commander, mavlink_receiver):
+Behaviour follows PX4 (commander, mavlink_receiver) as described in ../shared/mavlink-facts.md (beside
+this repository):
 refused commands answer TEMPORARILY_REJECTED; SET_POSITION_TARGET_LOCAL_NED is taken in frames
 LOCAL_NED (1) and BODY_NED (8) only, is always proof of life, and is flown only in OFFBOARD.
 NAV_TAKEOFF's param7 is an AMSL altitude (NaN: MIS_TAKEOFF_ALT above home), as on PX4.
