@@ -12,6 +12,7 @@ import gc
 import logging
 import signal
 import sys
+import time
 from pathlib import Path
 
 from ..frames import GeoOrigin
@@ -19,6 +20,7 @@ from ..scenario import ScenarioError, load_scenario
 from .config import GuidanceSection, NodeSettings, load_guidance
 from .link import open_link
 from .node import GuidanceNode, TickBatcher
+from .systemd import SystemdNotifier
 from .world import SwarmFrame, Traffic
 
 DEFAULT_CONFIG = "configs/formation_change.yaml"
@@ -71,7 +73,7 @@ def build_parser() -> argparse.ArgumentParser:
                          "geofence, home, and the node's 'guidance:' section")
     ap.add_argument("--log", default=None, metavar="PATH",
                     help="write the node's MCAP log here; with several sysids a folder "
-                         "(node_<sysid>.mcap each) or a name containing {sysid}")
+                         "(node_<sysid>.mcap each) or a name containing {sysid}; {utc} becomes the start time")
     ap.add_argument("--arm", action="store_true",
                     help="allow the node to arm, change mode and take off (without it the node waits for a pilot "
                          "or ground station to select OFFBOARD/GUIDED and never arms)")
@@ -100,11 +102,17 @@ def _resolve_config(path: str) -> Path:
     return repo if repo.exists() else p
 
 
-def _log_path(arg: str | None, sysid: int, many: bool) -> Path | None:
+def _log_path(arg: str | None, sysid: int, many: bool, utc: str | None = None) -> Path | None:
+    """``--log``: a file, a folder (node_<sysid>.mcap), or a name with ``{sysid}`` and/or ``{utc}`` (the start
+    time, e.g. 20261216T210000Z: a service restarted after a crash keeps the crashed run's log)."""
     if arg is None:
         return None
+    if "{utc}" in arg:
+        arg = arg.replace("{utc}", utc or time.strftime("%Y%m%dT%H%M%SZ", time.gmtime()))
     if "{sysid}" in arg:
-        return Path(arg.format(sysid=sysid))
+        p = Path(arg.replace("{sysid}", str(sysid)))
+        p.parent.mkdir(parents=True, exist_ok=True)
+        return p
     p = Path(arg)
     if many or p.is_dir() or arg.endswith("/"):
         p.mkdir(parents=True, exist_ok=True)
@@ -117,6 +125,7 @@ async def run_nodes(args: argparse.Namespace, sysids: list[int], scenario, cfg: 
     from ..logging_mcap import RunLogWriter
 
     many = len(sysids) > 1
+    started_utc = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
     home = GeoOrigin(scenario.home_lat_deg, scenario.home_lon_deg, scenario.home_alt_msl_m)
     shared = None
     if many:
@@ -135,7 +144,7 @@ async def run_nodes(args: argparse.Namespace, sysids: list[int], scenario, cfg: 
             settings = NodeSettings(sysid=sid, connect=url, baud=args.baud, compid=args.compid, arm=args.arm,
                                     takeoff_alt_m=args.takeoff_alt, flavor=args.flavor,
                                     log_path=None, statustext=not args.no_statustext)
-            lp = _log_path(args.log, sid, many)
+            lp = _log_path(args.log, sid, many, started_utc)
             writer = None
             if lp is not None:
                 # the 3D scene at 2 Hz: a node's log is mostly for plots; the emulator's truth log has the
@@ -162,6 +171,10 @@ async def run_nodes(args: argparse.Namespace, sysids: list[int], scenario, cfg: 
         gc.freeze()
         logging.getLogger("apf_guidance.node").info("%d node(s) running: sysid %s", len(nodes),
                                                     args.sysid)
+        # under systemd (configs/deploy/apf-guidance@.service): started, and alive while this loop runs
+        systemd = SystemdNotifier()
+        systemd.ready(f"guiding sysid {args.sysid}")
+        watchdog = asyncio.create_task(systemd.keep_alive())
         stop = asyncio.Event()
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
@@ -180,6 +193,8 @@ async def run_nodes(args: argparse.Namespace, sysids: list[int], scenario, cfg: 
                 if t is not waiter and not t.cancelled() and t.exception() is not None:
                     logging.getLogger("apf_guidance.node").error("node task failed: %r", t.exception())
         waiter.cancel()
+        watchdog.cancel()
+        systemd.stopping()
     finally:
         for n in nodes:
             await n.close()
