@@ -125,6 +125,9 @@ def _arrow_quaternions(acc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return q, norm
 
 
+arrow_quaternions = _arrow_quaternions   # public: the live view's force arrows use it too
+
+
 def vehicle_scene(log_time_ns: int, sysids: list[int], pos: np.ndarray, goal: np.ndarray | None,
                   accel: np.ndarray | None, diameter_m: float) -> SceneUpdate:
     """Entity ``uav/<sysid>`` per vehicle: body sphere (diameter c), sysid label, goal cube and
