@@ -89,9 +89,10 @@ async def run(args: argparse.Namespace) -> int:
 
     try:
         await listener.start(on_message)
-    except OSError as err:
+    except Exception as err:   # OSError for a socket; pymavlink raises what its transports raise
         server.stop()
-        print(f"live: cannot listen for MAVLink on {args.connect}: {err.strerror or err}", file=sys.stderr)
+        why = err.strerror if isinstance(err, OSError) and err.strerror else err
+        print(f"live: cannot open MAVLink connection {args.connect}: {why}", file=sys.stderr)
         return 2
     addr = listener.address
     where = f"udp {addr[0]}:{addr[1]}" if isinstance(addr, tuple) else addr

@@ -17,8 +17,8 @@ Read (anything else is skipped before decoding):
 
 Asked (as a ground station does; ArduCopter streams nothing but HEARTBEAT until asked):
 ``COMMAND_LONG MAV_CMD_SET_MESSAGE_INTERVAL`` (511) for GLOBAL_POSITION_INT every ``GPI_INTERVAL_US``,
-to a vehicle whose HEARTBEAT arrives but whose position has not for ``ASK_AFTER_S``, at most once per
-``ASK_EVERY_S`` per vehicle.
+to a vehicle whose HEARTBEAT arrives but whose position has not for ``ASK_AFTER_S`` (counted from its
+first HEARTBEAT, so a vehicle that streams unasked is not asked), at most once per ``ASK_EVERY_S``.
 """
 
 from __future__ import annotations
@@ -61,7 +61,7 @@ class Reader:
 
     def __init__(self, picture: LivePicture) -> None:
         self.picture = picture
-        self._heard: dict[int, float] = {}     # sysid -> last GLOBAL_POSITION_INT
+        self._heard: dict[int, float] = {}     # sysid -> last GLOBAL_POSITION_INT, or its first HEARTBEAT
         self._asked: dict[int, float] = {}     # sysid -> last request
         self.asked_total = 0
 
@@ -80,7 +80,8 @@ class Reader:
             if comp == NODE_COMPID and msg.type == NODE_TYPE:
                 pic.update_node_step(src, int(msg.custom_mode), now_s)
             elif comp == 1 and msg.type not in NOT_VEHICLE_TYPES:
-                if (now_s - self._heard.get(src, -1e18) > ASK_AFTER_S
+                # a vehicle first heard now gets ASK_AFTER_S to stream unasked (PX4 does)
+                if (now_s - self._heard.setdefault(src, now_s) > ASK_AFTER_S
                         and now_s - self._asked.get(src, -1e18) >= ASK_EVERY_S):
                     self._asked[src] = now_s
                     self.asked_total += 1

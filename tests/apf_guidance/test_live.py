@@ -140,20 +140,22 @@ def test_reader_asks_a_silent_vehicle_for_positions_once_a_second(scenario):
     mav = mavlink.MAVLink(None, 4, 1)
     hb = mavlink.MAVLink_heartbeat_message(2, 3, 81, 4, 3, 3)
     hb.pack(mav)
-    assert rd.apply(hb, 10.0) == 4                    # ask sysid 4
-    assert rd.apply(hb, 10.5) is None                 # not again within a second
-    assert rd.apply(hb, 11.0) == 4
+    assert rd.apply(hb, 10.0) is None                 # first heard: it may stream unasked
+    assert rd.apply(hb, 11.0) is None
+    assert rd.apply(hb, 11.6) == 4                    # 1.5 s without a position: ask sysid 4
+    assert rd.apply(hb, 12.1) is None                 # not again within a second
+    assert rd.apply(hb, 12.6) == 4
     gpi = mavlink.MAVLink_global_position_int_message(0, *_geo(pic, [1, 2, -3]), 3000, 0, 0, 0, 0)
     gpi.pack(mav)
-    rd.apply(gpi, 11.2)
-    assert rd.apply(hb, 12.5) is None                 # it streams now
+    rd.apply(gpi, 12.7)
+    assert rd.apply(hb, 13.9) is None                 # it streams now
     node = mavlink.MAVLink(None, 4, 191)
     nhb = mavlink.MAVLink_heartbeat_message(18, 8, 0, 1, 4, 3)
     nhb.pack(node)
-    assert rd.apply(nhb, 12.6) is None and pic.step(12.6) == 1
+    assert rd.apply(nhb, 14.0) is None and pic.step(14.0) == 1
     st = mavlink.MAVLink_statustext_message(4, b"takeover")
     st.pack(node)
-    assert rd.apply(st, 12.7) == Status(4, 191, 4, "takeover")
+    assert rd.apply(st, 14.1) == Status(4, 191, 4, "takeover")
 
 
 # ------------------------------------------------------------------------------------------ the scene
@@ -405,3 +407,32 @@ async def test_live_view_of_the_emulator(tmp_path, scenario):
         emu_log.close()
         summary = _stop(live)
     assert "position requests" in summary
+
+
+def test_layout_shows_every_scene_topic_and_the_log():
+    from apf_guidance.live.server import TOPICS
+
+    layout = json.loads((REPO / "configs" / "foxglove" / "cluster_layout.json").read_text())
+    panels = layout["configById"]
+    three_d = panels[layout["layout"]["first"]]
+    assert three_d["followTf"] == "world"                    # the ENU frame /tf defines
+    assert {t for t, s in three_d["topics"].items() if s["visible"]} == {t for t in TOPICS if t.startswith("/scene/")}
+    assert panels[layout["layout"]["second"]]["topicToRender"] == "/log"
+
+
+def test_bad_addresses_give_one_line_and_status_2():
+    held = socket.socket(socket.AF_INET, socket.SOCK_STREAM)     # a WebSocket port already taken
+    held.bind(("127.0.0.1", 0))
+    held.listen()
+    taken = held.getsockname()[1]
+    try:
+        cases = {("--connect", "udpin:127.0.0.1:99999", "--port", "0"): "port 0-65535",
+                 ("--connect", "bogus://x", "--port", "0"): "cannot open MAVLink connection bogus://x",
+                 ("--connect", "udpin:127.0.0.1:0", "--port", str(taken)): f"cannot serve WebSocket on 127.0.0.1:{taken}"}
+        for args, want in cases.items():
+            p = subprocess.run([sys.executable, "-m", "apf_guidance.live", "--scenario", str(SCENARIO), *args,
+                                "--duration", "1"], cwd=REPO, capture_output=True, text=True, timeout=60)
+            assert p.returncode == 2, (args, p.stdout, p.stderr)
+            assert want in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
+    finally:
+        held.close()
