@@ -180,14 +180,17 @@ class LivePicture:
         trails = tuple(self._trails[s].points() if pushed else
                        (np.vstack([self._trails[s].points(), p]) if s in self._trails else p[None])
                        for s, p in zip(ids, pos, strict=True))
-        th = sorted(self._threats.values())
+        th = sorted(self._threats.items(), key=lambda kv: (kv[1][0], kv[0]))
+        names = [v[0] for _, v in th]
+        # entity ids must be unique: a callsign heard from two ICAO addresses gets the address appended
+        tnames = tuple(n if names.count(n) == 1 else f"{n}-{icao:06X}" for n, (icao, _) in zip(names, th, strict=True))
+        th = [v for _, v in th]
         if th:
             g = np.array([t[1:4] for t in th])
             tpos = geodetic_to_ned(g[:, 0], g[:, 1], g[:, 2], self.home).reshape(len(th), 3)
         else:
             tpos = np.zeros((0, 3))
-        tnames = tuple(t[0] for t in th)
-        radii = np.array([self._threat_radius.get(n, self.default_threat_radius_m) for n in tnames])
+        radii = np.array([self._threat_radius.get(n, self.default_threat_radius_m) for n in names])
         step = self.step(now_s)
         formation = self.scenario.schedule[0 if step is None else step].formation
         row = {s: k for k, s in enumerate(ids)}

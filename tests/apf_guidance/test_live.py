@@ -97,6 +97,21 @@ def test_picture_drops_and_counts_bad_input(scenario):
     assert f.sysids == () and f.threat_names == () and f.arrows == {} and f.step is None
 
 
+def test_threats_keep_distinct_names_and_the_scenario_radius():
+    import dataclasses
+
+    sc = load_scenario(REPO / "configs" / "moving_threats.yaml")
+    sc = dataclasses.replace(sc, threats=(dataclasses.replace(sc.threats[0], radius_m=1.25), *sc.threats[1:]))
+    pic = LivePicture(sc)
+    pic.update_threat(0xAD0001, "red", *_geo(pic, [20, 15, -10]), 3, now_s=0.0)
+    pic.update_threat(0xAD0002, "red", *_geo(pic, [20, -15, -10]), 3, now_s=0.0)
+    pic.update_threat(0xAD0003, "", *_geo(pic, [0, 0, -30]), 3, now_s=0.0)
+    f = pic.frame(0.0)
+    assert f.threat_names == ("AD0003", "red-AD0001", "red-AD0002")      # unique entity ids
+    assert np.allclose(f.threat_pos_ned_m[1], [20, 15, -10], atol=0.02)
+    assert list(f.threat_radii_m) == [0.5, 1.25, 1.25]   # the scenario's radius by callsign, else 0.5 m
+
+
 def test_picture_forgets_the_stale_and_reports_them_gone(scenario):
     pic = LivePicture(scenario, stale_s=2.0)
     pic.update_vehicle(1, *_geo(pic, [0, 0, -10]), 0, 0, 0, now_s=0.0)
