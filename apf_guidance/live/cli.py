@@ -139,7 +139,7 @@ async def run(args: argparse.Namespace) -> int:
     dropped = ", ".join(f"{k} {v}" for k, v in sorted(picture.dropped.items())) or "none"
     print(f"live: {stats.frames} frames, build+publish mean {mean_ms:.2f} ms, max {1e3 * stats.build_max_s:.2f} ms; "
           f"{server.bytes_sent / 1e6:.1f} MB published; MAVLink {listener.rx_messages} messages read, "
-          f"{listener.rx_bad} bad, {reader.asked_total} position requests; dropped: {dropped}", flush=True)
+          f"{listener.rx_bad} bad, {reader.asked_total} position requests, {stats.logs} STATUSTEXT; dropped: {dropped}", flush=True)
     return 0
 
 
