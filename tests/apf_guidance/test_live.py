@@ -391,7 +391,7 @@ async def test_live_process_publishes_what_a_vehicle_sends(tmp_path, scenario):
 @pytest.mark.slow
 async def test_live_view_of_the_emulator(tmp_path, scenario):
     """A short emulator run (ArduPilot flavour: nothing but HEARTBEAT until asked) sending its ground-station
-    traffic to the live view: all nine vehicles appear where the emulator put them."""
+    traffic to the live view: all nine vehicles appear where the emulator put them, and its threats."""
     pytest.importorskip("websockets")
     from sim_autopilot.testing import free_base_port
 
@@ -405,7 +405,9 @@ async def test_live_view_of_the_emulator(tmp_path, scenario):
         ws = await _client(ws_port)
         c = FoxgloveClient(ws)
         try:
-            await c.pump(lambda cl: len(_vehicles(cl)) == scenario.n, 40)
+            names = {f"threat/{th.name[:8]}" for th in scenario.threats}
+            await c.pump(lambda cl: len(_vehicles(cl)) == scenario.n
+                         and set(_entities(cl.latest.get("/scene/threats", {}))) == names, 40)
         finally:
             await ws.close()
         v = _vehicles(c)
