@@ -9,29 +9,22 @@ where its worst-case stopping distance exceeds ``guidance.max_stop_distance_m``.
 
 Parameters and units (ArduCopter 4.7 / PX4 1.15 names): ANGLE_MAX cdeg, WPNAV_ACCEL cm/s^2, WPNAV_SPEED cm/s,
 GUID_TIMEOUT s, PSC_JERK_XY m/s^3; MPC_TILTMAX_AIR deg, MPC_ACC_HOR_MAX m/s^2, MPC_XY_VEL_MAX m/s,
-COM_OF_LOSS_T s. Where the autopilot does not answer, the firmware's stock value is assumed (and said).
+COM_OF_LOSS_T s (read and converted by the flavours, ``flavours.py``). Where the autopilot does not answer,
+the firmware's stock value is assumed (and said).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 G_MPS2 = 9.80665
 SetpointMode = Literal["velocity", "accel", "velaccel"]
 
-# name -> stock value, per flavour (what the firmware ships with)
-STOCK = {
-    "ardupilot": {"ANGLE_MAX": 3000.0, "WPNAV_ACCEL": 250.0, "WPNAV_SPEED": 1000.0, "GUID_TIMEOUT": 3.0,
-                  "PSC_JERK_XY": 5.0},
-    "px4": {"MPC_TILTMAX_AIR": 45.0, "MPC_ACC_HOR_MAX": 3.0, "MPC_XY_VEL_MAX": 12.0, "COM_OF_LOSS_T": 1.0},
-}
-
-
 @dataclass(frozen=True)
 class AutopilotLimits:
-    """The autopilot's limits in SI units."""
+    """The autopilot's limits in SI units (built by its flavour, ``flavours.Flavour.limits_from_params``)."""
 
     flavor: str
     lean_acc_mps2: float      # g tan(tilt limit): the most horizontal acceleration it can produce
@@ -40,23 +33,11 @@ class AutopilotLimits:
     speed_mps: float          # its horizontal speed limit
     timeout_s: float          # how long it keeps the last target after the stream stops
     jerk_mps3: float          # jerk of its acceleration shaping (inf: none)
-
-    @classmethod
-    def from_params(cls, flavor: str, values: dict[str, float]) -> AutopilotLimits:
-        """ArduCopter shapes guided velocity targets and the stop after GUID_TIMEOUT with WPNAV_ACCEL and
-        PSC_JERK_XY (ModeGuided::init -> AC_PosControl). PX4 flies an offboard velocity through its velocity
-        controller, limited by the tilt only; its failsafe hold brakes with MPC_ACC_HOR_MAX."""
-        v = {**STOCK[flavor], **{k: float(x) for k, x in values.items() if math.isfinite(float(x))}}
-        if flavor == "ardupilot":
-            lean = G_MPS2 * math.tan(math.radians(v["ANGLE_MAX"] / 100.0))
-            acc = v["WPNAV_ACCEL"] / 100.0
-            return cls(flavor, lean, acc, acc, v["WPNAV_SPEED"] / 100.0, v["GUID_TIMEOUT"], v["PSC_JERK_XY"])
-        lean = G_MPS2 * math.tan(math.radians(v["MPC_TILTMAX_AIR"]))
-        return cls(flavor, lean, 0.8 * lean, v["MPC_ACC_HOR_MAX"], v["MPC_XY_VEL_MAX"], v["COM_OF_LOSS_T"], math.inf)
+    timeout_param: str = "timeout"   # the parameter that sets ``timeout_s`` (for the operator's fix)
+    holds_feedforward: bool = True   # a held velocity target's acceleration feed-forward keeps acting
 
     def with_timeout(self, timeout_s: float) -> AutopilotLimits:
-        return AutopilotLimits(self.flavor, self.lean_acc_mps2, self.track_acc_mps2, self.brake_acc_mps2,
-                               self.speed_mps, timeout_s, self.jerk_mps3)
+        return replace(self, timeout_s=timeout_s)
 
 
 def safe_speed_mps(rho0_m: float, body_m: float, a_mps2: float, response_s: float) -> float:
@@ -97,7 +78,7 @@ def stop_distance_m(mode: SetpointMode, v_max_mps: float, a_max_mps2: float, lim
     t = lim.timeout_s + detect_s
     a_b = max(lim.brake_acc_mps2, 1e-3)
     ramp = 0.0 if math.isinf(lim.jerk_mps3) else 1.0 / (2.0 * lim.jerk_mps3)
-    if mode == "velocity" or (mode == "velaccel" and lim.flavor == "px4"):
+    if mode == "velocity" or (mode == "velaccel" and not lim.holds_feedforward):
         v_end, run = v_max_mps, v_max_mps * t
     else:
         a = min(a_max_mps2, lim.lean_acc_mps2)
@@ -108,7 +89,7 @@ def stop_distance_m(mode: SetpointMode, v_max_mps: float, a_max_mps2: float, lim
 def timeout_fix(lim: AutopilotLimits, mode: SetpointMode, v_max_mps: float, a_max_mps2: float,
                 max_m: float, detect_s: float = 0.0, response_s: float = 0.0) -> str:
     """One line telling the operator how to bring the stopping distance under ``max_m``."""
-    name = "GUID_TIMEOUT" if lim.flavor == "ardupilot" else "COM_OF_LOSS_T"
+    name = lim.timeout_param
     # largest timeout that keeps the bound (bisection on the monotonic bound)
     lo, hi = 0.0, lim.timeout_s
     for _ in range(40):

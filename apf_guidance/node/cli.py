@@ -17,6 +17,7 @@ from pathlib import Path
 from ..frames import GeoOrigin
 from ..scenario import ScenarioError, load_scenario
 from .config import GuidanceSection, NodeSettings, load_guidance
+from .flavours import flavour_names
 from .link import open_link
 from .node import GuidanceNode, TickBatcher
 from .world import SwarmFrame, Traffic
@@ -78,7 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--takeoff-alt", type=float, default=None, metavar="M",
                     help="take-off altitude above the origin in metres (default: the scenario's start altitude, "
                          "-start_down)")
-    ap.add_argument("--flavor", choices=("auto", "px4", "ardupilot"), default="auto",
+    ap.add_argument("--flavor", choices=("auto", *flavour_names()), default="auto",
                     help="autopilot flavour; auto reads the autopilot field of the vehicle's HEARTBEAT")
     ap.add_argument("--telemetry-timeout", type=float, default=None, metavar="S",
                     help="stop commanding when LOCAL_POSITION_NED is older than this, in autopilot seconds "

@@ -1,4 +1,4 @@
-"""The controller tick: world -> field (B vehicles x their neighbours) -> geofence -> setpoints. Pure.
+"""The controller: field (B vehicles x their neighbours) -> geofence rule -> accelerations or velocity targets. Pure.
 
 Geofence rule (the paper's rectangular task area with altitude limits, shrunk by a margin): on each axis
 the velocity towards a face after this tick, ``v'``, may be at most the speed from which the vehicle can
@@ -12,7 +12,6 @@ they are scaled together to ``a_max`` and the others set to 0), and the velocity
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -21,14 +20,6 @@ from ..limits import clip_norm
 from ..obstacles import ObstacleSet, Spheres
 from ..params import ApfParams
 from ..scenario import Geofence
-
-# type_mask: ignore position (1|2|4), velocity (8|16|32), yaw (1024) and yaw rate (2048): acceleration only.
-ACCEL_ONLY_TYPE_MASK = 0x0C3F  # 3135
-# ignore position, acceleration (64|128|256), yaw and yaw rate: velocity only
-VEL_ONLY_TYPE_MASK = 0x0DC7    # 3527
-# ignore position, yaw and yaw rate: velocity with acceleration feed-forward
-VEL_ACCEL_TYPE_MASK = 0x0C07   # 3079
-MAV_FRAME_LOCAL_NED = 1
 
 
 def _max_speed_towards(d_m: float, a_max: float, dt: float) -> float:
@@ -76,15 +67,6 @@ def geofence_limit(pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray, accel_ned_mps
     return a, True
 
 
-@dataclass(frozen=True)
-class TickOutput:
-    """One tick: the field's components (N = 1 rows) and the acceleration sent (3,), swarm-frame NED."""
-
-    field: FieldOutput
-    accel_ned_mps2: np.ndarray
-    geofence_active: bool
-
-
 def tick_rows(pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray, goal_ned_m: np.ndarray, params: ApfParams,
               obstacles: ObstacleSet, threats: Spheres, others_ned_m: np.ndarray, fence: Geofence | None,
               margin_m: float, self_ids: np.ndarray | None = None,
@@ -103,15 +85,6 @@ def tick_rows(pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray, goal_ned_m: np.nda
             a[i], clipped[i] = geofence_limit(pos_ned_m[i], vel_ned_mps[i], a[i], fence, margin_m, params.dt_s,
                                               params.a_max_mps2)
     return out, a, clipped
-
-
-def tick(pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray, goal_ned_m: np.ndarray, params: ApfParams,
-         obstacles: ObstacleSet, threats: Spheres, others_ned_m: np.ndarray, fence: Geofence | None,
-         margin_m: float) -> TickOutput:
-    """The commanded acceleration for one vehicle; ValueError on non-finite inputs (from the field)."""
-    out, a, clipped = tick_rows(pos_ned_m.reshape(1, 3), vel_ned_mps.reshape(1, 3), goal_ned_m.reshape(1, 3),
-                                params, obstacles, threats, others_ned_m, fence, margin_m)
-    return TickOutput(out, a[0], bool(clipped[0]))
 
 
 def field_velocities(out: FieldOutput, k_fri: float) -> np.ndarray:

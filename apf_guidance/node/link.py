@@ -126,7 +126,10 @@ def skip_frames(data: bytes, skip_ids: frozenset[int], keep_src: frozenset[int],
 
 
 # the messages the node acts on; the rest (ATTITUDE, SYS_STATUS, ...) is dropped before decoding
-NODE_MSG_IDS = frozenset({0, 22, 32, 33, 49, 76, 77, 246})
+NODE_MSG_IDS = frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_PARAM_VALUE,
+                          mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                          mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, mavlink.MAVLINK_MSG_ID_COMMAND_LONG,
+                          mavlink.MAVLINK_MSG_ID_COMMAND_ACK, mavlink.MAVLINK_MSG_ID_ADSB_VEHICLE})
 
 
 class UdpServerLink(Link):

@@ -25,43 +25,15 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
-PX4, ARDUPILOT = "px4", "ardupilot"
-MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4 = 3, 12
-MAV_MODE_FLAG_SAFETY_ARMED, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 128, 1
-PX4_MAIN_OFFBOARD, ARDUCOPTER_GUIDED = 6, 4
-MAV_CMD_NAV_TAKEOFF, MAV_CMD_DO_SET_MODE, MAV_CMD_COMPONENT_ARM_DISARM = 22, 176, 400
-
-_PX4_MAIN = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED",
-             8: "RATTITUDE", 9: "SIMPLE", 10: "TERMINATION"}
-_PX4_AUTO = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND", 8: "FOLLOW", 9: "PRECLAND"}
-_ACM = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL", 7: "CIRCLE",
-        9: "LAND", 11: "DRIFT", 13: "SPORT", 14: "FLIP", 15: "AUTOTUNE", 16: "POSHOLD", 17: "BRAKE",
-        18: "THROW", 19: "AVOID_ADSB", 20: "GUIDED_NOGPS", 21: "SMART_RTL", 27: "AUTO_RTL"}
-
-
-def flavor_of(autopilot: int) -> str | None:
-    return {MAV_AUTOPILOT_PX4: PX4, MAV_AUTOPILOT_ARDUPILOTMEGA: ARDUPILOT}.get(autopilot)
-
-
-def mode_name(flavor: str, custom_mode: int) -> str:
-    if flavor == PX4:
-        main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
-        name = _PX4_MAIN.get(main, f"MODE{main}")
-        return f"{name}.{_PX4_AUTO.get(sub, sub)}" if main == 4 else name
-    return _ACM.get(custom_mode, f"MODE{custom_mode}")
-
-
-def is_guided(flavor: str, custom_mode: int) -> bool:
-    if flavor == PX4:
-        return (custom_mode >> 16) & 0xFF == PX4_MAIN_OFFBOARD
-    return custom_mode == ARDUCOPTER_GUIDED
+from .flavours import Flavour, flavour_for
+from .link import mavlink
 
 
 @dataclass(frozen=True)
 class VehicleStatus:
-    """What a vehicle HEARTBEAT says."""
+    """What a vehicle HEARTBEAT says, read by its flavour."""
 
-    flavor: str
+    flavor: Flavour
     armed: bool
     guided: bool
     mode: str
@@ -72,11 +44,11 @@ class VehicleStatus:
 def decode_heartbeat(autopilot: int, base_mode: int, custom_mode: int, system_status: int,
                      forced_flavor: str = "auto") -> VehicleStatus | None:
     """The status from an autopilot HEARTBEAT (None if it is not from an autopilot we know)."""
-    flavor = flavor_of(autopilot) if forced_flavor == "auto" else forced_flavor
-    if flavor is None:
+    fl = flavour_for(autopilot, forced_flavor)
+    if fl is None:
         return None
-    return VehicleStatus(flavor, bool(base_mode & MAV_MODE_FLAG_SAFETY_ARMED), is_guided(flavor, custom_mode),
-                         mode_name(flavor, custom_mode), custom_mode, system_status)
+    return VehicleStatus(fl, bool(base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED), fl.is_guided(custom_mode),
+                         fl.mode_name(custom_mode), custom_mode, system_status)
 
 
 class Context(Protocol):
@@ -108,7 +80,7 @@ class VehicleManager:
 
     # --------------------------------------------------------------------------------- pure decisions
     @property
-    def flavor(self) -> str | None:
+    def flavor(self) -> Flavour | None:
         return None if self.status is None else self.status.flavor
 
     @property
@@ -127,7 +99,7 @@ class VehicleManager:
         if st.armed:
             self.seen_armed = True
         if prev is None:
-            self.report("mode", f"vehicle {st.flavor} {st.mode} {'armed' if st.armed else 'disarmed'}")
+            self.report("mode", f"vehicle {st.flavor.name} {st.mode} {'armed' if st.armed else 'disarmed'}")
         elif prev.mode != st.mode or prev.armed != st.armed:
             self.report("mode", f"mode {prev.mode} -> {st.mode}, {'armed' if st.armed else 'disarmed'}")
         if self.in_control:
@@ -155,59 +127,33 @@ class VehicleManager:
         airborne = st.armed and (ctx.altitude_m() or 0.0) > 1.0
         if airborne:
             self.want_mode = not st.guided
-        elif st.flavor == PX4:
-            await self._px4_takeoff(ctx)
         else:
-            await self._ardupilot_takeoff(ctx)
+            await st.flavor.take_off(self, ctx)
         while not self.hold:
             await ctx.wait_for(lambda: self.hold or (self.want_mode and ctx.fresh()))
             if self.hold:
                 return
-            await self._request_mode(ctx)
+            await self.request_mode(ctx)
             self.want_mode = False
 
-    async def _request_mode(self, ctx: Context) -> int | None:
+    async def request_mode(self, ctx: Context) -> int | None:
+        """Ask for the flavour's guided mode (PX4: after the warm-up stream); the MAV_RESULT or None."""
         st = self.status
         if self.hold or st is None or st.guided:
             return None
-        if st.flavor == PX4:
+        fl = st.flavor
+        if fl.needs_stream_before_mode:
             await ctx.wait_for(lambda: self.hold or ctx.streaming_s() >= self.warmup_s)
             if self.hold:
                 return None
-            return await ctx.command("set mode OFFBOARD", MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                                     PX4_MAIN_OFFBOARD, 0)
-        return await ctx.command("set mode GUIDED", MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                                 ARDUCOPTER_GUIDED)
+        return await ctx.command(f"set mode {fl.guided_mode}", mavlink.MAV_CMD_DO_SET_MODE, *fl.guided_mode_params())
 
-    async def _arm(self, ctx: Context) -> bool:
+    async def wait_guided(self, ctx: Context, timeout_s: float = 5.0) -> bool:
+        return await ctx.wait_for(lambda: self.hold or (self.status is not None and self.status.guided), timeout_s)
+
+    async def arm_vehicle(self, ctx: Context) -> bool:
         if self.hold:
             return False
         if self.status is not None and self.status.armed:
             return True
-        return await ctx.command("arm", MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
-
-    async def _px4_takeoff(self, ctx: Context) -> None:
-        if await self._request_mode(ctx) not in (0, None):
-            return
-        await ctx.wait_for(lambda: self.hold or (self.status is not None and self.status.guided), 5.0)
-        if not self.hold:
-            await self._arm(ctx)
-
-    async def _ardupilot_takeoff(self, ctx: Context) -> None:
-        self.climbing = True
-        try:
-            if not await self._arm(ctx):
-                return
-            if await self._request_mode(ctx) not in (0, None):
-                return
-            await ctx.wait_for(lambda: self.hold or (self.status is not None and self.status.guided), 5.0)
-            if self.hold:
-                return
-            if await ctx.command("take-off", MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, self.takeoff_alt_m) != 0:
-                return
-            target = self.reached_fraction * self.takeoff_alt_m
-            ok = await ctx.wait_for(lambda: self.hold or (ctx.altitude_m() or 0.0) >= target, 60.0)
-            if not ok:
-                self.report("takeoff", f"climb did not reach {target:.1f} m in time; taking over anyway")
-        finally:
-            self.climbing = False
+        return await ctx.command("arm", mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0

@@ -20,6 +20,7 @@ import numpy as np
 
 from ..frames import GeoOrigin, geodetic_to_ned, ned_to_geodetic
 from ..obstacles import Spheres
+from .protocol import SWARM_MSG_IDS
 
 
 class AutopilotClock:
@@ -30,16 +31,26 @@ class AutopilotClock:
     resets the estimate.
     """
 
+    # the least-delayed sample is the reference of the delay estimate for this long (wall s), then the
+    # least-delayed one of the last window takes over (so the estimate follows a drifting clock)
+    DELAY_WINDOW_S = 2.0
+
     def __init__(self) -> None:
         self.boot_s: float | None = None
         self.wall_s = 0.0
         self.rate = 1.0
+        self.delay_s = 0.0                              # the last sample's delay (autopilot s), see delay_of
         self._ref: tuple[float, float] | None = None   # (boot, wall) of the last rate sample
+        self._lead: tuple[float, float] | None = None  # (boot, wall) of the least-delayed recent sample
+        self._cand: tuple[float, float, float] | None = None   # (boot, wall, delay) best of this window
+        self._window_end = -float("inf")
 
     def update(self, boot_s: float, wall_s: float) -> None:
         if self.boot_s is not None and boot_s < self.boot_s - 1.0:
             self._ref, self.rate = None, 1.0            # the autopilot rebooted
+            self._lead, self._cand = None, None
         self.boot_s, self.wall_s = boot_s, wall_s
+        self._track_delay(boot_s, wall_s)
         if self._ref is None:
             self._ref = (boot_s, wall_s)
             return
@@ -49,6 +60,27 @@ class AutopilotClock:
             if 0.01 < r < 1000.0:
                 self.rate = r if self.rate == 1.0 and abs(r - 1.0) > 0.3 else 0.7 * self.rate + 0.3 * r
             self._ref = (boot_s, wall_s)
+
+    def delay_of(self, boot_s: float, wall_s: float) -> float:
+        """How much later (autopilot s) a sample stamped ``boot_s`` arrived at ``wall_s`` than the least-delayed
+        recent sample: the time it queued somewhere (socket, router, a stalled node). 0 before a reference."""
+        if self._lead is None:
+            return 0.0
+        return self.rate * (wall_s - self._lead[1]) - (boot_s - self._lead[0])
+
+    def _track_delay(self, boot_s: float, wall_s: float) -> None:
+        d = self.delay_of(boot_s, wall_s)
+        if self._lead is None or d < 0.0:
+            self._lead, d = (boot_s, wall_s), 0.0
+        if self._cand is None or d <= self._cand[2]:
+            self._cand = (boot_s, wall_s, d)
+        if wall_s >= self._window_end:                 # the window's best becomes the reference
+            if self._cand is not None and self._window_end > -float("inf"):
+                self._lead = self._cand[:2]
+                d = self.delay_of(boot_s, wall_s)
+            self._cand = (boot_s, wall_s, max(0.0, d))
+            self._window_end = wall_s + self.DELAY_WINDOW_S
+        self.delay_s = max(0.0, d)
 
     def now(self, wall_s: float) -> float | None:
         """Estimated autopilot time at ``wall_s`` (None before the first sample)."""
@@ -110,17 +142,48 @@ class Track:
     radius_m: float = 0.0
     name: str = ""
 
-    def age_s(self, now_s: float) -> float:
-        return now_s - self.t_s
-
-    def position_at(self, now_s: float, extrapolate: bool) -> np.ndarray:
-        if not extrapolate:
-            return self.pos_ned_m
-        return self.pos_ned_m + self.vel_ned_mps * min(max(0.0, now_s - self.t_s), 1.0)
-
 
 def _finite(*xs: float) -> bool:
     return all(math.isfinite(x) for x in xs)
+
+
+@dataclass(frozen=True)
+class SwarmSnapshot:
+    """The fresh neighbours and threats at autopilot time ``t_s`` (swarm frame, NED, z down), positions moved
+    on to ``t_s`` when extrapolating; velocities NED m/s beside them (what ``method: safe`` needs)."""
+
+    t_s: float
+    neighbour_ids: np.ndarray          # (K,) sysids
+    neighbour_pos_ned_m: np.ndarray    # (K,3)
+    neighbour_vel_ned_mps: np.ndarray  # (K,3)
+    threats: Spheres                   # (M) centres and radii
+    threat_vel_ned_mps: np.ndarray     # (M,3)
+
+
+@dataclass(frozen=True)
+class SwarmRole:
+    """Which swarm traffic one node decodes into the (possibly shared) picture: ``owner`` every neighbour
+    and threat it hears, otherwise only the neighbours whose sysid is in ``sources``. In the many-node process
+    node 0 owns the picture and node 1 adds node 0's own vehicle (which node 0 never hears as a neighbour);
+    the links of the others drop GLOBAL_POSITION_INT and ADSB_VEHICLE before decoding."""
+
+    owner: bool = True
+    sources: frozenset[int] = frozenset()
+
+    def hears(self, src: int) -> bool:
+        """Whether GLOBAL_POSITION_INT from ``src`` (-1: a threat report) goes into the picture."""
+        return self.owner or src in self.sources
+
+
+def swarm_roles(sysids: list[int]) -> list[tuple[SwarmRole, frozenset[int], frozenset[int]]]:
+    """Per node of one process (in ``sysids`` order): its role, and its link's ``skip_ids``/``keep_src``
+    (``link.skip_frames``): one node decodes the swarm, one more adds that node's own vehicle."""
+    if len(sysids) == 1:
+        return [(SwarmRole(), frozenset(), frozenset())]
+    swarm = SWARM_MSG_IDS
+    first = frozenset(sysids[:1])
+    return [(SwarmRole(True), frozenset(), frozenset()), (SwarmRole(False, first), swarm, first),
+            *[(SwarmRole(False), swarm, frozenset()) for _ in sysids[2:]]]
 
 
 class Traffic:
@@ -142,7 +205,6 @@ class Traffic:
         self._version = 0
         self._stack: tuple | None = None
         self._snap: tuple | None = None
-        self._threat_snap: tuple | None = None
 
     def update_neighbour(self, sysid: int, lat_e7: int, lon_e7: int, alt_mm: int, vx_cms: int, vy_cms: int,
                          vz_cms: int, now_s: float) -> bool:
@@ -210,37 +272,21 @@ class Traffic:
             p = p + vel[fresh] * np.minimum(np.maximum(0.0, age[fresh]), 1.0)[:, None]
         return fresh, p
 
-    def neighbour_snapshot(self, now_s: float, extrapolate: bool = True) -> tuple[np.ndarray, np.ndarray]:
-        """Every fresh neighbour at ``now_s``: sysids (K,) and swarm positions (K,3), read-only; computed
-        once per instant and shared by the nodes that tick then (each excludes its own sysid)."""
+    def snapshot(self, now_s: float, extrapolate: bool = True) -> SwarmSnapshot:
+        """Every fresh neighbour and threat at ``now_s``, read-only; computed once per instant and shared by
+        the nodes that tick then (each row ignores the neighbour with its own sysid)."""
         key = (now_s, extrapolate, self._version)
         snap = self._snap
         if snap is None or snap[0] != key:
             st = self._stacked()
             fresh, p = self._at(now_s, st[2], st[3], st[4], self.neighbour_timeout_s, extrapolate)
-            ids = st[1][fresh]
-            ids.flags.writeable = p.flags.writeable = False
-            snap = self._snap = (key, ids, p)
-        return snap[1], snap[2]
-
-    def neighbour_positions(self, now_s: float, exclude: int, extrapolate: bool = True) -> np.ndarray:
-        """(K,3) fresh neighbour positions (swarm frame), without vehicle ``exclude``."""
-        ids, pos = self.neighbour_snapshot(now_s, extrapolate)
-        return pos[ids != exclude]
-
-    def threat_spheres(self, now_s: float, extrapolate: bool = True) -> tuple[np.ndarray, np.ndarray]:
-        """Fresh threats: centres (M,3) and radii (M,)."""
-        sph = self.threat_spheres_at(now_s, extrapolate)
-        return sph.centres_m, sph.radii_m
-
-    def threat_spheres_at(self, now_s: float, extrapolate: bool = True) -> Spheres:
-        """Fresh threats at ``now_s`` as the field's Spheres (computed once per instant, shared)."""
-        key = (now_s, extrapolate, self._version)
-        snap = self._threat_snap
-        if snap is None or snap[0] != key:
-            st = self._stacked()
-            fresh, c = self._at(now_s, st[5], st[6], st[7], self.threat_timeout_s, extrapolate)
-            snap = self._threat_snap = (key, Spheres(c, st[8][fresh]) if len(c) else Spheres())
+            ids, v = st[1][fresh], st[3][fresh]
+            tfresh, c = self._at(now_s, st[5], st[6], st[7], self.threat_timeout_s, extrapolate)
+            tv = st[6][tfresh]
+            for arr in (ids, p, v, c, tv):
+                arr.flags.writeable = False
+            threats = Spheres(c, st[8][tfresh]) if len(c) else Spheres()
+            snap = self._snap = (key, SwarmSnapshot(now_s, ids, p, v, threats, tv))
         return snap[1]
 
 

@@ -77,8 +77,8 @@ class FakeAutopilot:
         self.takeoff_target: float | None = None
         self.vel_target: np.ndarray | None = None   # a velocity setpoint: followed by a P loop (5 /s)
         self.setpoints: list = []
-        from apf_guidance.node.autopilot_limits import STOCK
-        self.params = dict(STOCK[flavor])
+        from apf_guidance.node.flavours import BY_NAME
+        self.params = dict(BY_NAME[flavor].limit_params)
         self.answer_params = True
         self.intervals: dict[int, float] = {}      # SET_MESSAGE_INTERVAL asked: msgid -> us
         self.stream_unasked = True                 # False: as ArduCopter, no LOCAL_POSITION_NED until asked
@@ -87,10 +87,16 @@ class FakeAutopilot:
     def guided(self) -> bool:
         return self.mode == 4 if self.flavor == "ardupilot" else (self.mode >> 16) & 0xFF == 6
 
+    @property
+    def wall_s(self) -> float:
+        """The simulated wall clock: autopilot time / speed-up, so that the node's clock estimate sees a
+        steady autopilot whatever the event loop's jitter (the node gets it as its ``wall``)."""
+        return self.t / self.speedup
+
     def deliver(self, msg) -> None:
         buf = msg.pack(self.mav)
         for m in self.parser.parse_buffer(buf) or []:
-            self.link.on_message(m, __import__("time").perf_counter(), ("127.0.0.1", 1))
+            self.link.on_message(m, self.wall_s, ("127.0.0.1", 1))
 
     def _handle_sent(self) -> None:
         new = self.link.sent[self._seen:]
@@ -168,8 +174,9 @@ def make_node():
         scenario = scenario or one_vehicle_scenario()
         link = FakeLink()
         cfg = cfg or GuidanceSection.model_validate(scenario.guidance)
-        node = GuidanceNode(NodeSettings(sysid=3, connect="fake", arm=arm, **settings), scenario, cfg, link)
         ap = FakeAutopilot(link, flavor, speedup=speedup)
+        node = GuidanceNode(NodeSettings(sysid=3, connect="fake", arm=arm, **settings), scenario, cfg, link,
+                            wall=lambda: ap.wall_s)
         made.append(node)
         return node, ap, link
 

@@ -6,17 +6,17 @@ import numpy as np
 import pytest
 
 from apf_guidance.node.autopilot_limits import (
-    AutopilotLimits,
     flight_limits,
     safe_speed_mps,
     stop_distance_m,
     timeout_fix,
 )
 from apf_guidance.node.controller import velocity_targets
+from apf_guidance.node.flavours import BY_NAME
 from apf_guidance.scenario import Geofence
 
-STOCK_AP = AutopilotLimits.from_params("ardupilot", {})
-STOCK_PX4 = AutopilotLimits.from_params("px4", {})
+STOCK_AP = BY_NAME["ardupilot"].limits_from_params({})
+STOCK_PX4 = BY_NAME["px4"].limits_from_params({})
 
 
 def test_stock_values_in_si_units():
@@ -24,7 +24,7 @@ def test_stock_values_in_si_units():
     assert (STOCK_AP.track_acc_mps2, STOCK_AP.speed_mps, STOCK_AP.timeout_s) == (2.5, 10.0, 3.0)
     assert STOCK_PX4.lean_acc_mps2 == pytest.approx(9.80665) and STOCK_PX4.timeout_s == 1.0
     assert STOCK_PX4.brake_acc_mps2 == 3.0 and STOCK_PX4.track_acc_mps2 == pytest.approx(0.8 * 9.80665)
-    assert AutopilotLimits.from_params("ardupilot", {"GUID_TIMEOUT": 1.0, "ANGLE_MAX": 4500}).timeout_s == 1.0
+    assert BY_NAME["ardupilot"].limits_from_params({"GUID_TIMEOUT": 1.0, "ANGLE_MAX": 4500}).timeout_s == 1.0
 
 
 def test_flight_limits_stay_inside_the_autopilot():

@@ -54,7 +54,9 @@ class _Sky:
         self.mav = {s: make_mav(s, 1) for s in SYSIDS}
         self.parser = make_mav(255, 0)
         self.home = GeoOrigin(*HOME)
-        self.wall_s = 0.0   # arrival time stamp: the same for every node, so their clocks agree exactly
+        # arrival time stamp: the same for every node, so their clocks agree exactly; it advances with the
+        # autopilot time (an arrival 1 s late in wall time would be 1 s of queueing to the node)
+        self.wall_s = 1.0
 
     def msgs(self, sysid: int, msg) -> list:
         return self.parser.parse_buffer(msg.pack(self.mav[sysid])) or []

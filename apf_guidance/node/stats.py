@@ -1,0 +1,62 @@
+"""The node's loop statistics: tick compute time, telemetry-in -> setpoint-out latency, and the counts of
+telemetry that was not answered (superseded by newer, refused as too old)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class Samples:
+    """The last ``keep`` samples in a numpy ring buffer: O(1) append, one partition for all percentiles
+    (a deque converted for every summary cost the 100-node process ~7 % of its CPU)."""
+
+    __slots__ = ("buf", "n", "i")
+
+    def __init__(self, keep: int) -> None:
+        self.buf = np.zeros(keep)
+        self.n = 0
+        self.i = 0
+
+    def append(self, x: float) -> None:
+        self.buf[self.i] = x
+        self.i = (self.i + 1) % len(self.buf)
+        self.n = min(self.n + 1, len(self.buf))
+
+    def __len__(self) -> int:
+        return self.n
+
+    def values(self) -> np.ndarray:
+        return self.buf[:self.n] if self.n < len(self.buf) else self.buf
+
+
+class TickStats:
+    """Loop timing (wall seconds) and counters. ``superseded``: own LOCAL_POSITION_NED replaced by a newer
+    one before the node ticked (not answered); ``stale_refused``: ticks refused because the newest own state
+    was older than the bound (no setpoint)."""
+
+    def __init__(self, keep: int = 4096) -> None:
+        self.latency_s = Samples(keep)
+        self.compute_s = Samples(keep)
+        self.ticks = 0
+        self.setpoints = 0
+        self.superseded = 0
+        self.stale_refused = 0
+        self.max_gap_s = 0.0     # largest autopilot-time gap between successive setpoints
+
+    def summary(self) -> dict[str, float]:
+        out: dict[str, float] = {"ticks": self.ticks, "setpoints": self.setpoints, "max_gap_s": self.max_gap_s,
+                                 "superseded": self.superseded, "stale_refused": self.stale_refused}
+        for name, d in (("latency", self.latency_s), ("compute", self.compute_s)):
+            if len(d):
+                a = d.values()
+                p50, p99 = np.percentile(a, (50, 99)) * 1e6
+                out[f"{name}_p50_us"], out[f"{name}_p99_us"] = float(p50), float(p99)
+                out[f"{name}_max_us"] = float(a.max()) * 1e6
+        return out
+
+    def line(self, sysid: int) -> str:
+        """One parseable line: ``node N stats key=value ...`` (integers, microseconds)."""
+        s = self.summary()
+        keys = ("ticks", "setpoints", "superseded", "stale_refused", "latency_p50_us", "latency_p99_us",
+                "compute_p50_us", "compute_p99_us")
+        return f"node {sysid} stats " + " ".join(f"{k}={round(s[k])}" for k in keys if k in s)

@@ -1,0 +1,224 @@
+"""The guidance tick of B vehicles at once, and the batcher that gathers the nodes due together.
+
+:func:`compute` is pure: rows (own positions, velocities, goals; swarm frame NED, z down) and one snapshot
+of the swarm -> field accelerations after the geofence rule and, for velocity setpoints, the velocity
+targets (the field's velocity F/K_fri through the stopping-distance barrier and the geofence rule).
+:class:`TickBatcher` is the shell: the nodes whose newest own state is waiting register during one
+event-loop iteration, and one ``call_soon`` callback at its end ticks them together (one vectorised field
+call per shared picture; neighbours and threats at the batch's newest autopilot time). Every node then
+sends only its own setpoint from its own newest telemetry; a node without new telemetry is not in a batch.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from ..field import FieldOutput
+from ..obstacles import ObstacleSet
+from ..params import ApfParams
+from ..scenario import Geofence
+from ..velocity_barrier import BarrierParams, limit_velocities
+from . import controller
+from .world import OwnState, SwarmSnapshot, Traffic
+
+log = logging.getLogger("apf_guidance.node")
+
+
+def barrier_params(a_mps2: float, response_s: float, body_m: float, v_max_mps: float) -> BarrierParams:
+    """The barrier, with its range cut to where it can bind at all: beyond ``2 s(v_max) + c + margin``
+    (s: the stopping distance) no neighbour limits a speed of at most v_max."""
+    margin = 0.25
+    reach = 2.0 * (v_max_mps * response_s + v_max_mps * v_max_mps / (2.0 * a_mps2)) + body_m + margin
+    return BarrierParams(a_mps2, response_s, body_m, margin, reach + 0.5)
+
+
+@dataclass(frozen=True)
+class TickSetup:
+    """What a tick needs besides the rows and the swarm: gains and limits, the static world, the setpoint."""
+
+    params: ApfParams
+    obstacles: ObstacleSet
+    fence: Geofence | None
+    geofence_margin_m: float
+    setpoint: str                  # velocity | accel | velaccel
+    velocity_barrier: bool
+    barrier: BarrierParams
+    velocity_response_s: float
+
+
+@dataclass(frozen=True)
+class TickResult:
+    """One tick of B rows: the field's components, the accelerations (B,3) after the geofence rule and
+    whether it changed each row, the velocity targets (B,3) (None for acceleration setpoints) and whether
+    the barrier cut each row's velocity."""
+
+    field: FieldOutput
+    accel_ned_mps2: np.ndarray
+    geofence_active: np.ndarray
+    vel_target_ned_mps: np.ndarray | None
+    barrier_cut: np.ndarray
+
+
+def compute(sysids: np.ndarray, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray, goal_ned_m: np.ndarray,
+            setup: TickSetup, snap: SwarmSnapshot) -> TickResult:
+    """The tick of B vehicles (rows) at one instant; ValueError on non-finite inputs (from the field)."""
+    p = setup.params
+    out, acc, clipped = controller.tick_rows(pos_ned_m, vel_ned_mps, goal_ned_m, p, setup.obstacles, snap.threats,
+                                             snap.neighbour_pos_ned_m, setup.fence, setup.geofence_margin_m,
+                                             sysids, snap.neighbour_ids)
+    cuts = np.zeros(len(acc), dtype=bool)
+    if setup.setpoint == "accel":
+        return TickResult(out, acc, clipped, None, cuts)
+    v = controller.field_velocities(out, p.k_fri) if p.k_fri > 0 else vel_ned_mps + acc * p.dt_s
+    if setup.velocity_barrier:
+        v, cuts = limit_velocities(pos_ned_m, v, snap.neighbour_pos_ned_m, setup.obstacles, p.v_max_mps,
+                                   setup.barrier, sysids, snap.neighbour_ids)
+    vel = controller.velocity_targets(pos_ned_m, v, p.v_max_mps, setup.fence, setup.geofence_margin_m, p.dt_s,
+                                      p.a_max_mps2, setup.velocity_response_s)
+    return TickResult(out, acc, clipped, vel, np.asarray(cuts, dtype=bool))
+
+
+class NeighbourView:
+    """Read-only mapping sysid -> swarm position of the fresh neighbours of one snapshot (what the mission
+    reads), with :meth:`aligned` for all vehicles of the config at once."""
+
+    __slots__ = ("ids", "pos", "_index", "_aligned")
+
+    def __init__(self, snap: SwarmSnapshot) -> None:
+        self.ids, self.pos = snap.neighbour_ids, snap.neighbour_pos_ned_m
+        self._index: dict[int, int] | None = None
+        self._aligned: tuple[Any, np.ndarray] | None = None
+
+    def _rows(self) -> dict[int, int]:
+        if self._index is None:
+            self._index = {int(s): k for k, s in enumerate(self.ids.tolist())}
+        return self._index
+
+    def get(self, sysid: int, default: Any = None) -> Any:
+        k = self._rows().get(sysid)
+        return default if k is None else self.pos[k]
+
+    def __contains__(self, sysid: object) -> bool:
+        return sysid in self._rows()
+
+    def __getitem__(self, sysid: int) -> np.ndarray:
+        return self.pos[self._rows()[sysid]]
+
+    def aligned(self, sysids: tuple[int, ...]) -> np.ndarray:
+        """(N,3) positions of ``sysids`` in that order, NaN where a vehicle is not fresh (cached)."""
+        if self._aligned is None or self._aligned[0] is not sysids:
+            rows = self._rows()
+            out = np.full((len(sysids), 3), np.nan)
+            for k, s in enumerate(sysids):
+                j = rows.get(s)
+                if j is not None:
+                    out[k] = self.pos[j]
+            self._aligned = (sysids, out)
+        return self._aligned[1]
+
+
+class Tickable(Protocol):
+    """What the batcher needs from a node (GuidanceNode; fakes in tests)."""
+
+    sysid: int
+    traffic: Traffic
+    setup: TickSetup
+    extrapolate: bool
+
+    def tick_key(self) -> tuple: ...
+    def claim_tick(self) -> tuple[OwnState, float] | None: ...     # newest own state and its arrival wall s
+    def goal_for(self, st: OwnState, view: NeighbourView) -> np.ndarray: ...
+    def send_setpoint(self, st: OwnState, acc: np.ndarray, vel: np.ndarray | None, wall_rx: float) -> bool: ...
+    def after_tick(self, st: OwnState, goal: np.ndarray, res: TickResult, row: int, sent: bool,
+                   compute_s: float) -> None: ...
+    def count_drop(self, why: str) -> None: ...
+
+
+class TickBatcher:
+    """Runs the ticks of a process's nodes at the end of the event-loop iteration in which their telemetry
+    arrived, after the link drained its socket (newest wins). ``defer`` True (many nodes in one process): the
+    nodes due in one iteration tick together; False: each node in its own field call."""
+
+    def __init__(self, defer: bool = False) -> None:
+        self.defer = defer
+        self._due: list[Tickable] = []
+        self._queued: set[int] = set()
+        self.batches = 0
+        self.rows = 0
+
+    def submit(self, node: Tickable) -> None:
+        """``node`` has a new own state; it is ticked once at the end of this iteration (idempotent)."""
+        if id(node) in self._queued:
+            return
+        if not self._due:
+            asyncio.get_running_loop().call_soon(self._run)
+        self._queued.add(id(node))
+        self._due.append(node)
+
+    def _run(self) -> None:
+        due, self._due = self._due, []
+        self._queued.clear()
+        groups: dict[tuple, list] = {}
+        for n in due:   # one field call per shared picture and scenario
+            claim = n.claim_tick()
+            if claim is not None:
+                key = n.tick_key() if self.defer else (id(n),)
+                groups.setdefault(key, []).append((n, *claim))
+        for group in groups.values():
+            try:
+                self._run_group(group)
+            except Exception as err:   # never let one batch stop the loop; its nodes send nothing this tick
+                log.error("batched tick failed: %r", err)
+                for n, _, _ in group:
+                    n.count_drop("error")
+
+    def _run_group(self, group: list[tuple[Tickable, OwnState, float]]) -> None:
+        t0 = time.perf_counter()
+        node0 = group[0][0]
+        # the neighbours and threats at the newest autopilot time of the batch (the vehicles of one
+        # emulator or one swarm share it; a row whose LOCAL_POSITION_NED is older sees them as they are now)
+        now = max(st.t_s for _, st, _ in group)
+        snap = node0.traffic.snapshot(now, node0.extrapolate)
+        view = NeighbourView(snap)
+        goals = [n.goal_for(st, view) for n, st, _ in group]
+        rows = list(range(len(group)))
+        res = self._compute(group, rows, goals, node0.setup, snap)
+        if res is None:          # a bad input row: tick the others one by one, drop the bad one
+            for i in rows:
+                res1 = self._compute(group, [i], goals, node0.setup, snap)
+                if res1 is None:
+                    group[i][0].count_drop("bad_tick_input")
+                else:
+                    self._apply(group, [i], goals, res1, t0)
+            return
+        self._apply(group, rows, goals, res, t0)
+
+    @staticmethod
+    def _compute(group: list, rows: list[int], goals: list, setup: TickSetup, snap: SwarmSnapshot) -> TickResult | None:
+        ids = np.array([group[i][0].sysid for i in rows])
+        pos = np.array([group[i][1].pos_ned_m for i in rows], dtype=float).reshape(-1, 3)
+        vel = np.array([group[i][1].vel_ned_mps for i in rows], dtype=float).reshape(-1, 3)
+        goal = np.array([goals[i] for i in rows], dtype=float).reshape(-1, 3)
+        try:
+            return compute(ids, pos, vel, goal, setup, snap)
+        except ValueError:
+            return None
+
+    def _apply(self, group: list, rows: list[int], goals: list, res: TickResult, t0: float) -> None:
+        vel = res.vel_target_ned_mps
+        # every setpoint leaves before any bookkeeping or logging
+        sent = [group[i][0].send_setpoint(group[i][1], res.accel_ned_mps2[k], None if vel is None else vel[k],
+                                          group[i][2])
+                for k, i in enumerate(rows)]
+        dt = time.perf_counter() - t0
+        self.batches += 1
+        self.rows += len(rows)
+        for k, i in enumerate(rows):
+            n, st, _ = group[i]
+            n.after_tick(st, goals[i], res, k, sent[k], dt)
