@@ -2,7 +2,8 @@
 
 Two implementations behind one small interface, chosen by :func:`open_link` (tests inject fakes):
 
-* :class:`UdpServerLink` -- an asyncio datagram socket bound to ``host:port`` (``--udp PORT``). The
+* :class:`UdpServerLink` -- a non-blocking UDP socket bound to ``host:port`` (``--udp PORT``), drained
+  completely in one event-loop callback (so the node ticks once, from the newest telemetry). The
   vehicle sends to it from its own socket; replies go back to the address the *own autopilot*
   (sysid S, component 1) last sent from, so a ground station sending a command to the same port never
   steals the link. Replies to a command go to the address it came from.
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import asyncio
 import os
+import socket
 import threading
 import time
 from collections.abc import Callable
@@ -27,6 +29,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 OnMessage = Callable[[Any, float, Any], None]   # (message, wall_s at arrival, source address or None)
 AUTOPILOT_COMPID = 1
+MAX_DRAIN = 4096   # datagrams read in one go before the event loop gets a turn
 
 
 @dataclass
@@ -40,6 +43,7 @@ class LinkStats:
     tx_bytes: int = 0
     tx_no_peer: int = 0         # nothing sent: the vehicle's address is not known yet
     tx_errors: int = 0
+    rx_drain_capped: int = 0    # drains that stopped at MAX_DRAIN datagrams with more waiting
     _last_seq: int | None = field(default=None, repr=False)
 
     def as_dict(self) -> dict[str, int]:
@@ -78,17 +82,6 @@ class Link:
 
     def close(self) -> None:
         pass
-
-
-class _Proto(asyncio.DatagramProtocol):
-    def __init__(self, link: UdpServerLink) -> None:
-        self.link = link
-
-    def datagram_received(self, data: bytes, addr: Any) -> None:
-        self.link._on_datagram(data, addr)
-
-    def error_received(self, exc: Exception) -> None:   # e.g. ICMP port unreachable
-        self.link.stats.tx_errors += 1
 
 
 def skip_frames(data: bytes, skip_ids: frozenset[int], keep_src: frozenset[int],
@@ -143,13 +136,41 @@ class UdpServerLink(Link):
         self.keep_src: frozenset[int] = frozenset()
         self.only_ids: frozenset[int] | None = NODE_MSG_IDS
         self._parser = make_mav(sysid, compid)
-        self._transport: asyncio.DatagramTransport | None = None
+        self._sock: socket.socket | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
         self._on_message: OnMessage | None = None
 
     async def start(self, on_message: OnMessage) -> None:
         self._on_message = on_message
-        loop = asyncio.get_running_loop()
-        self._transport, _ = await loop.create_datagram_endpoint(lambda: _Proto(self), local_addr=(self.host, self.port))
+        family = socket.AF_INET6 if ":" in self.host else socket.AF_INET
+        sock = socket.socket(family, socket.SOCK_DGRAM)
+        sock.setblocking(False)
+        try:
+            sock.bind((self.host, self.port))
+        except OSError:
+            sock.close()
+            raise
+        self._sock = sock
+        self._loop = asyncio.get_running_loop()
+        self._loop.add_reader(sock.fileno(), self._drain)
+
+    def _drain(self) -> None:
+        """Everything readable now, in one callback: asyncio's datagram transport reads one datagram per
+        event-loop iteration, so a tick scheduled after the first of a queued burst ran before the newer
+        ones were read (the node answered superseded telemetry one by one)."""
+        sock = self._sock
+        if sock is None:
+            return
+        for _ in range(MAX_DRAIN):
+            try:
+                data, addr = sock.recvfrom(65536)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:          # e.g. ICMP port unreachable for an earlier send
+                self.stats.tx_errors += 1
+                continue
+            self._on_datagram(data, addr)
+        self.stats.rx_drain_capped += 1
 
     def _on_datagram(self, data: bytes, addr: Any) -> None:
         wall = time.perf_counter()
@@ -186,22 +207,24 @@ class UdpServerLink(Link):
         self.send_to(msg, self.peer)
 
     def send_to(self, msg: Any, addr: Any) -> None:
-        if addr is None or self._transport is None:
+        if addr is None or self._sock is None:
             self.stats.tx_no_peer += 1
             return
         buf = msg.pack(self.mav)
         try:
-            self._transport.sendto(buf, addr)
-        except OSError:
+            self._sock.sendto(buf, addr)
+        except OSError:              # including a full send buffer (BlockingIOError): dropped, counted
             self.stats.tx_errors += 1
             return
         self.stats.tx_messages += 1
         self.stats.tx_bytes += len(buf)
 
     def close(self) -> None:
-        if self._transport is not None:
-            self._transport.close()
-            self._transport = None
+        if self._sock is not None:
+            if self._loop is not None and not self._loop.is_closed():
+                self._loop.remove_reader(self._sock.fileno())
+            self._sock.close()
+            self._sock = None
 
 
 class MavutilLink(Link):
