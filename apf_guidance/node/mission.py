@@ -19,7 +19,8 @@ best match where its neighbours are, with the mission clock set to that step's s
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import math
+from collections.abc import Callable, Mapping
 
 import numpy as np
 
@@ -115,6 +116,17 @@ class Mission:
             return False
         self.formation, self.manual, self._arrived_since = name, True, None
         self.events.append(f"formation {name} commanded by ground station; schedule stopped")
+        return True
+
+    def command_by_index(self, index: float, crc: float, crc_of: Callable[[str], int]) -> bool:
+        """A ground station's formation command (index in the config's ``formations``, CRC of its name);
+        False if either does not match. A retry of the command in force changes nothing."""
+        names = list(self.scenario.formations)
+        idx = int(round(index)) if math.isfinite(index) else -1
+        if not (0 <= idx < len(names) and math.isfinite(crc) and crc_of(names[idx]) == int(round(crc))):
+            return False
+        if not (self.manual and self.formation == names[idx]):
+            self.command_formation(names[idx])
         return True
 
     def update(self, now_s: float, own_pos: np.ndarray, neighbours: Mapping[int, np.ndarray]) -> np.ndarray:

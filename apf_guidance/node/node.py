@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import asyncio
 import logging
-import math
 import time
 from collections.abc import Callable
 from typing import Any
@@ -38,6 +37,7 @@ from .config import GuidanceSection, NodeSettings
 from .flavours import REGISTRY
 from .link import Link, mavlink
 from .mission import Mission
+from .node_log import NodeLog
 from .protocol import MAV_CMD_USER_1, formation_crc
 from .stats import TickStats
 from .tick import NeighbourView, TickBatcher, TickResult, TickSetup, barrier_params
@@ -85,6 +85,7 @@ class GuidanceNode:
                                           link.send, self.report, lambda: self.stale,
                                           lambda: self.own.origin is not None, self._went_stale)
         self.log_writer = log_writer
+        self.log = NodeLog(log_writer, self.sysid, self.count_drop)
         self.stats = TickStats()
         self.dropped: dict[str, int] = {}
         self.events: list[tuple[float, str, str]] = []
@@ -135,11 +136,7 @@ class GuidanceNode:
         now = self.now_s() or 0.0
         self.events.append((now, kind, text))
         log.info("sysid %d: %s: %s", self.sysid, kind, text)
-        if self.log_writer is not None:
-            try:
-                self.log_writer.event(max(0.0, now), self.sysid, kind, text)
-            except Exception:
-                pass
+        self.log.event(now, kind, text)
         if self.settings.statustext and kind in STATUSTEXT_KINDS:
             severity = SEVERITY.get(kind, 6)
             if self.stale and self.own.state is not None and severity > 4:
@@ -224,13 +221,9 @@ class GuidanceNode:
         self.requests.on_param(ev.name, ev.value)
 
     def _on_formation(self, ev: pr.FormationCommand, wall: float, addr: Any) -> None:
-        names = list(self.scenario.formations)
-        idx = int(round(ev.param1)) if math.isfinite(ev.param1) else -1
-        ok = 0 <= idx < len(names) and formation_crc(names[idx]) == int(round(ev.param2))
+        ok = self.mission.command_by_index(ev.param1, ev.param2, formation_crc)
         if ok:
-            if not (self.mission.manual and self.mission.formation == names[idx]):
-                self.mission.command_formation(names[idx])   # retries of the same command are no-ops
-                self._flush_mission_events()
+            self._flush_mission_events()
         else:
             self.report("formation", f"formation command rejected (index {ev.param1:g})")
         ack = self.encoder.ack(MAV_CMD_USER_1, ok, ev.src_system, ev.src_component)
@@ -310,19 +303,7 @@ class GuidanceNode:
             self._log_count += 1
             if self._log_count >= self.cfg.log_every:
                 self._log_count = 0
-                self._log_tick(st, goal, res, row, sent)
-
-    def _log_tick(self, st: OwnState, goal: np.ndarray, res: TickResult, row: int, sent: bool) -> None:
-        f, now, fence = res.field, st.t_s, bool(res.geofence_active[row])
-        try:
-            self.log_writer.vehicle_states(now, [self.sysid], st.pos_ned_m, st.vel_ned_mps, goal,
-                                           res.accel_ned_mps2[row], {
-                "attraction": f.attraction[row], "repulsion": f.repulsion_obstacles[row] + f.repulsion_threats[row],
-                "interaction": f.interaction[row], "friction": f.friction[row]})
-            if not sent or fence:
-                self.log_writer.json("/node/setpoint_flags", now, {"t_s": now, "sent": sent, "geofence_active": fence})
-        except Exception:
-            self.count_drop("log_error")
+                self.log.tick(st, goal, res, row, sent)
 
     def _flush_mission_events(self) -> None:
         events, self.mission.events = self.mission.events, []
@@ -388,27 +369,7 @@ class GuidanceNode:
                     self.report("drop", f"{kind} {tr.name or tr.key} lost (no update for {now - tr.t_s:.1f} s)")
             if time.monotonic() >= next_stats:
                 next_stats += 1.0
-                self._log_stats(now)
-
-    def _log_stats(self, now: float | None) -> None:
-        if self.log_writer is None or now is None or now < 0:
-            return
-        try:
-            self.log_writer.json("/node/timing", now, {"t_s": now, **self.stats.summary(),
-                                                       "clock_rate": self.own.clock.rate,
-                                                       "batches": self.batcher.batches,
-                                                       "batch_rows": self.batcher.rows,
-                                                       "process_cpu_s": time.process_time(),
-                                                       "mission_t0_s": self.mission.t0_s})
-            self.log_writer.json("/node/link", now, {"t_s": now, **self.link.stats.as_dict(),
-                                                     "dropped": dict(self.dropped),
-                                                     "rejected_own": self.own.rejected,
-                                                     "rejected_traffic": self.traffic.rejected,
-                                                     "neighbours": len(self.traffic.neighbours),
-                                                     "barrier_cuts": self.barrier_cuts,
-                                                     "threats": len(self.traffic.threats)})
-        except Exception:
-            self.count_drop("log_error")
+                self.log.stats(now, self)
 
     async def _setup(self) -> None:
         """First ask for what the node needs (never held behind staleness); then read the autopilot's limits
@@ -457,7 +418,7 @@ class GuidanceNode:
         for t in self._tasks:
             t.cancel()
         await asyncio.gather(*self._tasks, return_exceptions=True)
-        self._log_stats(self.now_s())
+        self.log.stats(self.now_s(), self)
         log.info(self.stats.line(self.sysid))
         self.link.close()
 

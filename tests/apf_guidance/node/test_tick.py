@@ -1,0 +1,62 @@
+"""The pure tick: rows + one swarm snapshot -> accelerations / velocity targets; one row equals a batch row."""
+
+import numpy as np
+
+from apf_guidance.node.controller import tick_rows
+from apf_guidance.node.tick import NeighbourView, TickSetup, barrier_params, compute
+from apf_guidance.node.world import SwarmSnapshot
+from apf_guidance.obstacles import ObstacleSet, Spheres
+from apf_guidance.params import ApfParams
+from apf_guidance.scenario import Geofence
+
+P = ApfParams()
+FENCE = Geofence(np.array([-10.0, -10, -20]), np.array([20.0, 20, 0]))
+
+
+def _setup(mode="velocity", barrier=True):
+    return TickSetup(P, ObstacleSet(), FENCE, 0.5, mode, barrier, barrier_params(2.5, 0.5, P.body_size_m, P.v_max_mps),
+                     0.5)
+
+
+def _snap(ids=(), pos=()):
+    k = len(ids)
+    return SwarmSnapshot(1.0, np.array(ids, dtype=np.int64), np.array(pos, float).reshape(k, 3), np.zeros((k, 3)),
+                         Spheres(), np.zeros((0, 3)))
+
+
+def test_a_row_alone_equals_the_same_row_in_a_batch():
+    ids = np.array([1, 2])
+    pos = np.array([[0.0, -0.6, -5], [0.0, 0.6, -5]])   # inside rho0 (2 m)
+    vel = np.array([[0.2, 0, 0], [0.0, 0, 0]])
+    goal = pos + [6, 0, 0]
+    snap = _snap([1, 2], pos)
+    both = compute(ids, pos, vel, goal, _setup(), snap)
+    one = compute(ids[1:], pos[1:], vel[1:], goal[1:], _setup(), snap)
+    np.testing.assert_allclose(both.vel_target_ned_mps[1], one.vel_target_ned_mps[0], atol=1e-12)
+    np.testing.assert_allclose(both.accel_ned_mps2[1], one.accel_ned_mps2[0], atol=1e-12)
+    assert np.all(np.linalg.norm(both.vel_target_ned_mps, axis=1) <= P.v_max_mps + 1e-9)
+    assert both.vel_target_ned_mps[0, 1] < 0 < both.vel_target_ned_mps[1, 1]     # pushed apart, own id ignored
+
+
+def test_accel_mode_is_the_controller_and_has_no_velocity():
+    ids, pos, vel = np.array([1]), np.array([[0.0, 0, -5]]), np.zeros((1, 3))
+    goal = np.array([[6.0, 0, -5]])
+    res = compute(ids, pos, vel, goal, _setup("accel"), _snap())
+    _, acc, _ = tick_rows(pos, vel, goal, P, ObstacleSet(), Spheres(), np.zeros((0, 3)), FENCE, 0.5, ids,
+                          np.zeros(0, np.int64))
+    assert res.vel_target_ned_mps is None
+    np.testing.assert_array_equal(res.accel_ned_mps2, acc)
+
+
+def test_non_finite_rows_raise_for_the_batcher_to_split():
+    import pytest
+
+    with pytest.raises(ValueError):
+        compute(np.array([1]), np.array([[np.nan, 0, -5]]), np.zeros((1, 3)), np.zeros((1, 3)), _setup(), _snap())
+
+
+def test_neighbour_view_maps_sysids_and_aligns():
+    v = NeighbourView(_snap([4, 7], [[1, 0, 0], [2, 0, 0]]))
+    assert 4 in v and 5 not in v and v[7][0] == 2 and v.get(5) is None
+    al = v.aligned((7, 5, 4))
+    assert al[0, 0] == 2 and np.isnan(al[1]).all() and al[2, 0] == 1
