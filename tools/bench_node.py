@@ -8,7 +8,9 @@ not armed, so as for a pilot's OFFBOARD switch it streams setpoints. Reports:
 
 * round trip: this script sends a LOCAL_POSITION_NED and waits for the setpoint with the same
   ``time_boot_ms`` (loopback + decode + tick + encode, both ways; an upper bound of the node's latency);
-* in-node: the node's own measure from datagram arrival to the setpoint leaving (its /node/timing log).
+* in-node: the node's own measure from datagram arrival to the setpoint leaving (its /node/timing log), and
+  the states it did not answer: superseded by a newer one read in the same drain, or refused as older than
+  3 T (this script stamps each state with its schedule, so a send that is late on a loaded machine is late).
 
 Prints numbers; no pass/fail.
 """
@@ -116,6 +118,8 @@ def main(argv: list[str] | None = None) -> int:
               f"p50 {last.get('latency_p50_us', float('nan')):.0f} us, p99 {last.get('latency_p99_us', float('nan')):.0f} us, "
               f"max {last.get('latency_max_us', float('nan')):.0f} us; tick compute p50 "
               f"{last.get('compute_p50_us', float('nan')):.0f} us, p99 {last.get('compute_p99_us', float('nan')):.0f} us")
+        print(f"not answered: superseded {last.get('superseded', 0)} (a newer state was already read), "
+              f"stale_refused {last.get('stale_refused', 0)} (queued > 3 T before the node read it)")
     return 0
 
 

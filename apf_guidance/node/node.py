@@ -419,7 +419,7 @@ class GuidanceNode:
             t.cancel()
         await asyncio.gather(*self._tasks, return_exceptions=True)
         self.log.stats(self.now_s(), self)
-        log.info(self.stats.line(self.sysid))
+        log.warning(self.stats.line(self.sysid))      # the run's final numbers, one parseable line
         self.link.close()
 
 

@@ -42,13 +42,14 @@ class AutopilotClock:
         self.delay_s = 0.0                              # the last sample's delay (autopilot s), see delay_of
         self._ref: tuple[float, float] | None = None   # (boot, wall) of the last rate sample
         self._lead: tuple[float, float] | None = None  # (boot, wall) of the least-delayed recent sample
+        self._lead_rate: float | None = None           # rate between two successive references
         self._cand: tuple[float, float, float] | None = None   # (boot, wall, delay) best of this window
         self._window_end = -float("inf")
 
     def update(self, boot_s: float, wall_s: float) -> None:
         if self.boot_s is not None and boot_s < self.boot_s - 1.0:
             self._ref, self.rate = None, 1.0            # the autopilot rebooted
-            self._lead, self._cand = None, None
+            self._lead, self._cand, self._lead_rate = None, None, None
         self.boot_s, self.wall_s = boot_s, wall_s
         self._track_delay(boot_s, wall_s)
         if self._ref is None:
@@ -66,7 +67,8 @@ class AutopilotClock:
         recent sample: the time it queued somewhere (socket, router, a stalled node). 0 before a reference."""
         if self._lead is None:
             return 0.0
-        return self.rate * (wall_s - self._lead[1]) - (boot_s - self._lead[0])
+        rate = self.rate if self._lead_rate is None else self._lead_rate
+        return rate * (wall_s - self._lead[1]) - (boot_s - self._lead[0])
 
     def _track_delay(self, boot_s: float, wall_s: float) -> None:
         d = self.delay_of(boot_s, wall_s)
@@ -76,7 +78,11 @@ class AutopilotClock:
             self._cand = (boot_s, wall_s, d)
         if wall_s >= self._window_end:                 # the window's best becomes the reference
             if self._cand is not None and self._window_end > -float("inf"):
-                self._lead = self._cand[:2]
+                (b0, w0), (b1, w1) = self._lead, self._cand[:2]
+                if w1 - w0 >= 0.5 * self.DELAY_WINDOW_S and 0.01 < (b1 - b0) / (w1 - w0) < 1000.0:
+                    # two least-delayed samples seconds apart: a rate without the arrival jitter
+                    self._lead_rate = (b1 - b0) / (w1 - w0)
+                self._lead = (b1, w1)
                 d = self.delay_of(boot_s, wall_s)
             self._cand = (boot_s, wall_s, max(0.0, d))
             self._window_end = wall_s + self.DELAY_WINDOW_S

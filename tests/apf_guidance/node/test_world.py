@@ -85,3 +85,18 @@ def test_roles_one_node_decodes_the_swarm():
     assert roles[0][1] == frozenset() and roles[2][1] == frozenset({33, 246}) and roles[1][2] == frozenset({4})
     assert SwarmRole().hears(-1) and not SwarmRole(False, frozenset({4})).hears(-1)
     assert swarm_roles([9])[0][0].owner
+
+
+def test_delay_estimate_holds_under_arrival_jitter_at_a_speedup_and_sees_a_late_sample():
+    """Speed-up 2, LOCAL_POSITION_NED every 20 ms of autopilot time, each arriving 0-15 ms (wall) late: the
+    estimate never reads more than the jitter (< 3 T), and a sample 50 ms late reads as ~0.1 s."""
+    rng = np.random.default_rng(3)
+    c = AutopilotClock()
+    worst = 0.0
+    for k in range(1000):                       # 20 s of autopilot time
+        boot = 1.0 + 0.02 * k
+        c.update(boot, 50.0 + boot / 2.0 + rng.uniform(0.0, 0.015))
+        if k > 100:
+            worst = max(worst, c.delay_s)
+    assert worst < 0.045                        # the 30 ms of jitter and a little rate error; 3 T = 0.06
+    assert c.delay_of(boot + 0.02, 50.0 + (boot + 0.02) / 2.0 + 0.05) == pytest.approx(0.1, abs=0.03)
