@@ -5,10 +5,15 @@ from __future__ import annotations
 import asyncio
 from collections.abc import Awaitable, Callable
 
+from .link import mavlink
+
+# names of MAV_RESULT (common.xml); pymavlink 2.4's table stops at 8 and calls 9 ENUM_END, so it is spelled out
 MAV_RESULT = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED",
               5: "IN_PROGRESS", 6: "CANCELLED", 7: "COMMAND_LONG_ONLY", 8: "COMMAND_INT_ONLY",
               9: "UNSUPPORTED_MAV_FRAME", 10: "NOT_IN_CONTROL"}
-MAV_RESULT_ACCEPTED, MAV_RESULT_TEMPORARILY_REJECTED, MAV_RESULT_IN_PROGRESS = 0, 1, 5
+MAV_RESULT_ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
+MAV_RESULT_TEMPORARILY_REJECTED = mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+MAV_RESULT_IN_PROGRESS = mavlink.MAV_RESULT_IN_PROGRESS
 
 
 def result_name(result: int) -> str:

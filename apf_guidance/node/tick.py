@@ -201,10 +201,15 @@ class TickBatcher:
 
     @staticmethod
     def _compute(group: list, rows: list[int], goals: list, setup: TickSetup, snap: SwarmSnapshot) -> TickResult | None:
-        ids = np.array([group[i][0].sysid for i in rows])
-        pos = np.array([group[i][1].pos_ned_m for i in rows], dtype=float).reshape(-1, 3)
-        vel = np.array([group[i][1].vel_ned_mps for i in rows], dtype=float).reshape(-1, 3)
-        goal = np.array([goals[i] for i in rows], dtype=float).reshape(-1, 3)
+        if len(rows) == 1:       # one node per process: no stacking
+            n, st, _ = group[rows[0]]
+            ids, pos, vel = np.array([n.sysid]), st.pos_ned_m.reshape(1, 3), st.vel_ned_mps.reshape(1, 3)
+            goal = np.asarray(goals[rows[0]], dtype=float).reshape(1, 3)
+        else:
+            ids = np.array([group[i][0].sysid for i in rows])
+            pos = np.array([group[i][1].pos_ned_m for i in rows], dtype=float)
+            vel = np.array([group[i][1].vel_ned_mps for i in rows], dtype=float)
+            goal = np.array([goals[i] for i in rows], dtype=float)
         try:
             return compute(ids, pos, vel, goal, setup, snap)
         except ValueError:
