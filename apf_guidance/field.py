@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .goal_factors import GOAL_FACTORS
 from .limits import limit_acceleration
 from .neighbours import cross_pairs_within, pairs_within
 from .obstacles import ObstacleSet, Spheres, sphere_clearance, sphere_rows_near
@@ -23,21 +24,11 @@ from .params import ApfParams
 
 
 def goal_factor(error_m: np.ndarray, params: ApfParams) -> tuple[np.ndarray, np.ndarray]:
-    """The factor multiplying the repulsive potential, and its gradient w.r.t. X.
-
-    improved: ``P = 1 - 1/(1 + beta rho_g^2)`` (Eq. 11), ``grad P = 2 beta e / (1 + beta rho_g^2)^2``;
-    gaussian: ``G = 1 - exp(-rho_g^2/R^2)`` (Eq. 10), ``grad G = 2 e / R^2 exp(-rho_g^2/R^2)``;
-    traditional: 1, 0. Returns (N,) and (N,3); written without 1/rho_g, so exact at the goal.
+    """The factor multiplying the repulsive potential, and its gradient w.r.t. X: the registered
+    ``params.variant`` (``goal_factors.GOAL_FACTORS``: improved P of Eq. 11, gaussian G of Eq. 10,
+    traditional 1). Returns (N,) and (N,3); exact at the goal.
     """
-    r2 = np.einsum("ij,ij->i", error_m, error_m)
-    if params.variant == "improved":
-        q = 1.0 + params.beta * r2
-        return 1.0 - 1.0 / q, (2.0 * params.beta / (q * q))[:, None] * error_m
-    if params.variant == "gaussian":
-        inv_r2 = 1.0 / params.gaussian_radius_m**2
-        g = np.exp(-r2 * inv_r2)
-        return 1.0 - g, (2.0 * inv_r2 * g)[:, None] * error_m
-    return np.ones(len(error_m)), np.zeros_like(error_m)
+    return GOAL_FACTORS[params.variant](error_m, params)
 
 
 # ------------------------------------------------------------------------------------------- potentials

@@ -1,4 +1,4 @@
-"""The selectable guidance methods, one call per tick for N vehicles: ``paper`` or ``safe``.
+"""The selectable guidance methods (``params.method``), one call per tick for N vehicles: a registry.
 
 * ``paper``: the improved APF exactly as the paper (and ``field.accelerations``) computes it.
 * ``safe``: the same APF as the nominal, with the attraction following the geodesic of the static obstacles
@@ -8,10 +8,12 @@
 
 Pure: arrays in, arrays out (NED metres, m/s, m/s^2). The offline roll-out calls :func:`command`; a
 guidance node would call it with N = 1 and its neighbour list (see ``safety.safe_accelerations``).
+A new method is one function and one :data:`METHODS` entry here, plus its test (tests/apf_guidance/test_method.py).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,8 +24,6 @@ from .navigation import NavigationField
 from .obstacles import ObstacleSet, Spheres
 from .params import ApfParams
 from .safety import SafetyOutput, SafetyParams, safe_accelerations
-
-METHODS = ("paper", "safe")
 
 
 @dataclass(frozen=True)
@@ -37,19 +37,20 @@ class CommandOutput:
     geodesic_weight: np.ndarray | None = None
 
 
-def command(method: str, pos_m: np.ndarray, vel_mps: np.ndarray, goal_m: np.ndarray, params: ApfParams,
-            obstacles: ObstacleSet | None = None, threats: Spheres | None = None,
-            threat_vel_mps: np.ndarray | None = None, geofence=None, safety: SafetyParams | None = None,
-            navigation: NavigationField | None = None, goal_index: np.ndarray | None = None,
-            others_m: np.ndarray | None = None, others_vel_mps: np.ndarray | None = None,
-            self_ids: np.ndarray | None = None, others_ids: np.ndarray | None = None) -> CommandOutput:
-    """Commanded accelerations of N vehicles. ``navigation`` with ``goal_index`` (N,) (row of each vehicle's
-    goal in the field's goal set) turns on the geodesic attraction (``safe`` only)."""
-    if method not in METHODS:
-        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-    out = accelerations(pos_m, vel_mps, goal_m, params, obstacles, threats, others_m, self_ids, others_ids)
-    if method == "paper":
-        return CommandOutput(out, out.accel_mps2, out.accel_mps2)
+def paper(out: FieldOutput, pos_m: np.ndarray, vel_mps: np.ndarray, params: ApfParams,
+          **_: object) -> CommandOutput:
+    """The improved APF exactly as the paper (and ``field.accelerations``) computes it."""
+    return CommandOutput(out, out.accel_mps2, out.accel_mps2)
+
+
+def safe(out: FieldOutput, pos_m: np.ndarray, vel_mps: np.ndarray, params: ApfParams, *,
+         obstacles: ObstacleSet | None = None, threats: Spheres | None = None,
+         threat_vel_mps: np.ndarray | None = None, geofence=None, safety: SafetyParams | None = None,
+         navigation: NavigationField | None = None, goal_index: np.ndarray | None = None,
+         others_m: np.ndarray | None = None, others_vel_mps: np.ndarray | None = None,
+         self_ids: np.ndarray | None = None, others_ids: np.ndarray | None = None) -> CommandOutput:
+    """The APF with the geodesic attraction where a navigation field is given, filtered by the barrier
+    layer (``safety.safe_accelerations``)."""
     pos = np.asarray(pos_m, dtype=float).reshape(-1, 3)
     vel = np.asarray(vel_mps, dtype=float).reshape(-1, 3)
     nominal = out.accel_mps2
@@ -62,3 +63,34 @@ def command(method: str, pos_m: np.ndarray, vel_mps: np.ndarray, goal_m: np.ndar
     s = safe_accelerations(pos, vel, nominal, params, safety, obstacles, threats, threat_vel_mps, geofence,
                            others_m, others_vel_mps, self_ids, others_ids)
     return CommandOutput(out, s.accel_mps2, nominal, s, weight)
+
+
+@dataclass(frozen=True)
+class Method:
+    """A registered method: ``run(field output, pos, vel, params, **inputs) -> CommandOutput`` and what the
+    roll-out must prepare for it."""
+
+    run: Callable[..., CommandOutput]
+    navigation: bool = False      # uses the geodesic field of the static obstacles (built once per goal set)
+    safety_layer: bool = False    # returns a SafetyOutput (the roll-out logs what the layer did)
+
+
+# The registry. ``params.method`` (validation and the config schema), the roll-out and the tools read it.
+METHODS: dict[str, Method] = {"paper": Method(paper), "safe": Method(safe, navigation=True, safety_layer=True)}
+
+
+def command(method: str, pos_m: np.ndarray, vel_mps: np.ndarray, goal_m: np.ndarray, params: ApfParams,
+            obstacles: ObstacleSet | None = None, threats: Spheres | None = None,
+            threat_vel_mps: np.ndarray | None = None, geofence=None, safety: SafetyParams | None = None,
+            navigation: NavigationField | None = None, goal_index: np.ndarray | None = None,
+            others_m: np.ndarray | None = None, others_vel_mps: np.ndarray | None = None,
+            self_ids: np.ndarray | None = None, others_ids: np.ndarray | None = None) -> CommandOutput:
+    """Commanded accelerations of N vehicles by the registered ``method``. ``navigation`` with ``goal_index``
+    (N,) (row of each vehicle's goal in the field's goal set) turns on the geodesic attraction (``safe``)."""
+    spec = METHODS.get(method)
+    if spec is None:
+        raise ValueError(f"method must be one of {tuple(METHODS)}, got {method!r}")
+    out = accelerations(pos_m, vel_mps, goal_m, params, obstacles, threats, others_m, self_ids, others_ids)
+    return spec.run(out, pos_m, vel_mps, params, obstacles=obstacles, threats=threats,
+                    threat_vel_mps=threat_vel_mps, geofence=geofence, safety=safety, navigation=navigation, goal_index=goal_index, others_m=others_m,
+               others_vel_mps=others_vel_mps, self_ids=self_ids, others_ids=others_ids)

@@ -26,10 +26,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Annotated
 
 import numpy as np
 from scipy import ndimage
 
+from .bounds import Bounds, Positive, check_fields
 from .obstacles import ObstacleSet
 
 
@@ -38,19 +40,14 @@ class NavigationParams:
     """Grid and blending of the geodesic attraction (metres)."""
 
     enabled: bool = True
-    cell_m: float = 0.25          # finest grid cell
-    max_cells: int = 250_000      # per goal; the cell grows until the grid fits
-    clearance_m: float = 0.8      # cells closer than this to an obstacle surface are blocked
-    margin_m: float = 5.0         # grid = bounding box of starts, goals and obstacles + this
-    blend_m: float = 0.5          # excess of D over |e| over which the attraction turns fully geodesic
+    cell_m: Positive = 0.25          # finest grid cell
+    max_cells: Annotated[int, Bounds(ge=1000)] = 250_000  # per goal; the cell grows until the grid fits
+    clearance_m: Positive = 0.8      # cells closer than this to an obstacle surface are blocked
+    margin_m: Positive = 5.0         # grid = bounding box of starts, goals and obstacles + this
+    blend_m: Positive = 0.5          # excess of D over |e| over which the attraction turns fully geodesic
 
     def __post_init__(self) -> None:
-        for name in ("cell_m", "clearance_m", "margin_m", "blend_m"):
-            v = getattr(self, name)
-            if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-                raise ValueError(f"NavigationParams.{name} must be a finite number > 0, got {v!r}")
-        if not isinstance(self.max_cells, int) or self.max_cells < 1000:
-            raise ValueError(f"NavigationParams.max_cells must be an integer >= 1000, got {self.max_cells!r}")
+        check_fields(self)
 
 
 def _grid(lo: np.ndarray, hi: np.ndarray, params: NavigationParams) -> tuple[np.ndarray, float, tuple[int, ...]]:

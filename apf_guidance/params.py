@@ -7,15 +7,35 @@ the project uses local NED (z down) everywhere a vector crosses a boundary.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
-from typing import Literal
+from dataclasses import dataclass, field, replace
+from typing import Annotated
 
-Variant = Literal["improved", "traditional", "gaussian"]
-VARIANTS: tuple[Variant, ...] = ("improved", "traditional", "gaussian")
-# paper: the APF alone, as the paper computes it; safe: APF + geodesic attraction + barrier safety layer
-# (apf_guidance.method). The field core ignores it; the roll-out (and a node) dispatch on it.
-Method = Literal["paper", "safe"]
-METHODS: tuple[Method, ...] = ("paper", "safe")
+from .bounds import NonNegative, OneOf, Positive, check_fields
+from .goal_factors import variant_names
+
+# The variants are the goal-factor registry's (apf_guidance.goal_factors); the methods are the method
+# registry's (apf_guidance.method, looked up when needed: it imports the field, which imports this module).
+Variant = str
+VARIANTS: tuple[str, ...] = variant_names()
+Method = str
+
+
+def method_names() -> tuple[str, ...]:
+    """The registered guidance methods (apf_guidance.method.METHODS)."""
+    from .method import METHODS
+
+    return tuple(METHODS)
+
+
+def __getattr__(name: str) -> tuple[str, ...]:
+    if name == "METHODS":  # kept for old imports; the registry is apf_guidance.method.METHODS
+        return method_names()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def critical_friction(k_att: float, mass_kg: float) -> float:
+    """K_fri = 2 sqrt(K_att psi): critical damping of the attraction (Eq. 15 with Eq. 7, 17)."""
+    return 2.0 * math.sqrt(k_att * mass_kg)
 
 
 @dataclass(frozen=True)
@@ -26,50 +46,45 @@ class ApfParams:
     sweep (README, ``tools/sweep_beta.py``) shows that 50 leaves a goal inside an obstacle's influence
     zone unreachable, and picks the default from measurement. ``k_u``, ``k_fri`` and ``mass_kg`` are not
     given by the paper; see the README for how they were chosen.
+
+    The annotations are the only declaration of each limit: the ``params:`` section of a scenario file is
+    generated from them (``scenario_schema``), and ``__post_init__`` checks them (``bounds.check_fields``).
     """
 
-    dt_s: float = 0.02                 # sample period T (Eq. 1)
-    rho0_m: float = 2.0                # influence distance / safety distance rho0 (Eq. 4, 21)
-    v_max_mps: float = 2.0             # |v| <= v_max (Eq. 19)
-    a_max_mps2: float = 9.8            # |u| <= a_max (Eq. 18)
-    k_att: float = 10.0                # attraction gain K_att (Eq. 3)
-    k_rep: float = 120.0               # repulsion gain K_rep (Eq. 4)
-    beta: float = 0.1                  # pseudo-exponential factor (Eq. 11): tools/sweep_beta.py, docs/science.md
-    gaussian_radius_m: float = 3.0     # R of the Gaussian comparison factor (Eq. 10)
-    k_u: float = 40.0                  # inter-UAV gain K_u (Eq. 6): saturates a_max below d = 1.6 m
-    k_fri: float = 2.0 * math.sqrt(10.0)  # friction K_fri (Eq. 15): critical damping of K_att at psi=1
-    mass_kg: float = 1.0               # psi (Eq. 17)
-    interaction_range_m: float | None = None  # None: rho0 (purely repulsive, continuous at the cut-off)
-    variant: Variant = "improved"
+    dt_s: Positive = 0.02                 # sample period T (Eq. 1)
+    rho0_m: Positive = 2.0                # influence distance / safety distance rho0 (Eq. 4, 21)
+    v_max_mps: Positive = 2.0             # |v| <= v_max (Eq. 19)
+    a_max_mps2: Positive = 9.8            # |u| <= a_max (Eq. 18)
+    k_att: NonNegative = 10.0             # attraction gain K_att (Eq. 3)
+    k_rep: NonNegative = 120.0            # repulsion gain K_rep (Eq. 4)
+    beta: NonNegative = 0.1               # pseudo-exponential factor (Eq. 11): tools/sweep_beta.py, docs/science.md
+    gaussian_radius_m: Positive = 3.0     # R of the Gaussian comparison factor (Eq. 10)
+    k_u: NonNegative = 40.0               # inter-UAV gain K_u (Eq. 6): saturates a_max below d = 1.6 m
+    # friction K_fri (Eq. 15). None (the default): critical damping 2 sqrt(K_att psi) of the *given* k_att and
+    # mass_kg (critical_friction), so overriding k_att keeps the damping; a number overrides it.
+    k_fri: NonNegative | None = None
+    mass_kg: Positive = 1.0               # psi (Eq. 17)
+    interaction_range_m: Positive | None = None  # None: rho0 (purely repulsive, continuous at the cut-off)
+    variant: Annotated[str, OneOf(variant_names)] = "improved"
     # Apply P (or G) to moving threats as to static obstacles? Off: near its goal P ~ 0, so a UAV waiting
     # at its slot would not evade a threat passing through it (2 collisions in 200 random scenarios).
     goal_factor_on_threats: bool = False
-    body_size_m: float = 0.5           # c: collision when two centres are closer than this
-    min_clearance_m: float = 1e-3      # clearance floor inside an obstacle (keeps the field finite)
+    body_size_m: Positive = 0.5           # c: collision when two centres are closer than this
+    min_clearance_m: Positive = 1e-3      # clearance floor inside an obstacle (keeps the field finite)
     # The dataclass default is the paper's (ApfParams() is the paper's method, what field.py computes); a
-    # scenario that omits params.method gets "safe" (scenario.DEFAULT_METHOD, docs/science.md "Safety beyond
-    # the paper"), and the five paper configs select "paper" explicitly.
-    method: Method = "paper"
+    # scenario that omits params.method gets "safe" (scenario_schema.DEFAULT_METHOD, docs/science.md "Safety
+    # beyond the paper"), and the five paper configs select "paper" explicitly.
+    method: Annotated[str, OneOf(method_names)] = "paper"
+    # True when k_fri was derived from k_att and mass_kg (not an input; with_() derives it again)
+    k_fri_derived: bool = field(default=False, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        positive = ("dt_s", "rho0_m", "v_max_mps", "a_max_mps2", "mass_kg", "body_size_m",
-                    "min_clearance_m", "gaussian_radius_m")
-        non_negative = ("k_att", "k_rep", "beta", "k_u", "k_fri")
-        for name in positive + non_negative:
-            value = getattr(self, name)
-            if not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise ValueError(f"ApfParams.{name} must be a finite number, got {value!r}")
-            if name in positive and value <= 0:
-                raise ValueError(f"ApfParams.{name} must be > 0, got {value!r}")
-            if name in non_negative and value < 0:
-                raise ValueError(f"ApfParams.{name} must be >= 0, got {value!r}")
-        if self.method not in METHODS:
-            raise ValueError(f"ApfParams.method must be one of {METHODS}, got {self.method!r}")
-        if self.variant not in VARIANTS:
-            raise ValueError(f"ApfParams.variant must be one of {VARIANTS}, got {self.variant!r}")
-        rng = self.interaction_range_m
-        if rng is not None and (not math.isfinite(rng) or rng <= 0):
-            raise ValueError(f"ApfParams.interaction_range_m must be > 0 or None, got {rng!r}")
+        if self.k_fri is None:
+            k_att, mass = self.k_att, self.mass_kg
+            if isinstance(k_att, (int, float)) and isinstance(mass, (int, float)) and k_att >= 0 and mass > 0:
+                object.__setattr__(self, "k_fri", critical_friction(k_att, mass))
+                object.__setattr__(self, "k_fri_derived", True)
+        check_fields(self)
 
     @property
     def interaction_range(self) -> float:
@@ -82,7 +97,10 @@ class ApfParams:
         return self.v_max_mps**2 / (2.0 * self.a_max_mps2)
 
     def with_(self, **changes: object) -> ApfParams:
-        """A copy with some fields changed (validated again)."""
+        """A copy with some fields changed (validated again). A derived k_fri is derived again from the new
+        k_att and mass_kg unless ``k_fri`` is among the changes."""
+        if self.k_fri_derived and "k_fri" not in changes:
+            changes["k_fri"] = None
         return replace(self, **changes)
 
 

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .method import command
+from .method import METHODS, command
 from .metrics import RunSummary, summarize
 from .navigation import NavigationField
 from .scenario import Scenario
@@ -70,7 +70,8 @@ def rollout(scenario: Scenario, steps: int | None = None, record: bool = True,
             ("pos", "vel", "goal", "acc", "att", "rep", "int", "fri")}
     thr_log = np.zeros((rows, m, 3))
     step_log = np.zeros(rows, dtype=np.int32)
-    safe = p.method == "safe"
+    spec = METHODS[p.method]
+    safe = spec.safety_layer
     mod_log = np.zeros((rows, n), dtype=bool) if safe else None
     inf_log = np.zeros((rows, n), dtype=bool) if safe else None
     geo_log = np.zeros((rows, n)) if safe else None
@@ -88,13 +89,11 @@ def rollout(scenario: Scenario, steps: int | None = None, record: bool = True,
         if new_step != step:
             step, goal, arrived_since = new_step, scenario.slots(new_step), None
         threats = scenario.threat_spheres(t)
-        if safe:
-            if step not in nav_cache:
-                nav_cache[step] = navigation_for(scenario, step)
-            res = command("safe", pos, vel, goal, p, scenario.obstacles, threats, scenario.threat_velocities(t),
-                          scenario.geofence, scenario.safety, nav_cache[step], goal_index)
-        else:
-            res = command("paper", pos, vel, goal, p, scenario.obstacles, threats)
+        if spec.navigation and step not in nav_cache:
+            nav_cache[step] = navigation_for(scenario, step)
+        res = command(p.method, pos, vel, goal, p, scenario.obstacles, threats,
+                      scenario.threat_velocities(t), scenario.geofence, scenario.safety,
+                      nav_cache.get(step), goal_index)
         out = res.field
         r = k if record else 0
         if record or k == k_total:

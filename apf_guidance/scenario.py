@@ -389,7 +389,7 @@ def from_model(m: ScenarioModel, source: str = "<memory>") -> Scenario:
         Threat(t.name or f"threat{k + 1}", np.array(t.start_ned_m, float), np.array(t.velocity_ned_mps, float),
                np.array(t.accel_ned_mps2, float), t.radius_m)
         for k, t in enumerate(m.threats))
-    params = ApfParams(**{f.name: getattr(m.params, f.name) for f in fields(ApfParams)})
+    params = ApfParams(**{f.name: getattr(m.params, f.name) for f in fields(ApfParams) if f.init})
     return Scenario(
         name=m.name, description=m.description, params=params, duration_s=m.run.duration_s,
         arrival_tolerance_m=m.run.arrival_tolerance_m, sysids=tuple(sysids), starts_ned_m=starts,
