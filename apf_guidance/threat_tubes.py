@@ -1,0 +1,73 @@
+"""Threat evasion in the safety layer: barrier rows about moving threats, as tubes along their paths.
+
+**Threats are tubes, not spheres.** A threat faster than ``v_max`` cannot be outrun, and the radial barrier
+of a sphere pushes a UAV straight ahead of it. Ahead of a moving threat (along-track ``s`` in
+``[0, v_T t_h + range]``) the barrier is the lateral distance to the threat's path (a tube of the threat's
+radius along its velocity), so its normal is perpendicular to the path: the UAV escapes sideways, never
+ahead; behind the threat it is the sphere. A UAV exactly on the path escapes to the right of the threat's
+heading (``z_down x u``, a consistent right-hand rule). Threat accelerations are not known to a node
+(ADSB_VEHICLE carries velocity only) and are taken as zero. The nominal's component *along* the threat's
+heading is removed for a UAV inside the tube horizon, so the APF's radial threat repulsion does not make it
+run ahead either. Once it is behind the threat nothing holds it: the APF brings it back to its slot.
+
+Frame: local NED, metres, z down (``z_down x u`` is "right of heading u" seen from above). Pure numpy.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .barriers import HARD_SURFACE_M, Rows, barrier_row, right_of, unit_rows
+from .safety_params import SafetyParams
+
+
+def threat_rows(rows: Rows, pos, vel, thr_pos, thr_vel, thr_rad, sp: SafetyParams, a_brake: float,
+                 v_max: float) -> np.ndarray:
+    """Threat barriers; returns the (vehicle, threat-heading) pairs inside the tube horizon, for the nominal
+    shaping: an (N,3) array of the heading to strip from the nominal (zero where none)."""
+    n_veh = len(pos)
+    strip = np.zeros((n_veh, 3))
+    if not len(thr_pos):
+        return strip
+    speed_t = np.linalg.norm(thr_vel, axis=1)
+    reach = (sp.threat_margin_m + (speed_t + v_max) ** 2 / (2.0 * a_brake) + sp.extra_range_m
+             + thr_rad)                                              # (M,)
+    along_max = speed_t * sp.threat_horizon_s + reach
+    dp_all = pos[:, None, :] - thr_pos[None, :, :]                   # (N,M,3)
+    dist = np.linalg.norm(dp_all, axis=2)
+    moving = speed_t > sp.threat_min_speed_mps
+    u_t = np.where(moving[:, None], thr_vel / np.maximum(speed_t, 1e-12)[:, None], 0.0)
+    s_all = np.einsum("nmk,mk->nm", dp_all, u_t)
+    lat_all = dp_all - s_all[..., None] * u_t[None]
+    lat_d = np.linalg.norm(lat_all, axis=2)
+    in_tube = moving[None, :] & (s_all > 0.0) & (s_all <= along_max[None, :])
+    near = np.where(in_tube, lat_d - thr_rad[None, :] <= reach[None, :], dist - thr_rad[None, :] <= reach[None, :])
+    i, m = np.nonzero(near)
+    if not len(i):
+        return strip
+    tube = in_tube[i, m]
+    w = vel[i] - thr_vel[m]
+    u = u_t[m]
+    # sphere rows (behind, or slow threats)
+    dp = dp_all[i, m]
+    n_s, d_s = unit_rows(dp)
+    d_s = np.maximum(d_s, 1e-9)
+    n_l, d_l = unit_rows(lat_all[i, m])
+    on_axis = tube & (d_l < 1e-9)
+    if on_axis.any():
+        n_l[on_axis] = right_of(u[on_axis])
+    n = np.where(tube[:, None], n_l, n_s)
+    centre = np.where(tube, np.maximum(d_l, 1e-9), d_s)
+    rho = centre - thr_rad[m]
+    rdot = np.einsum("ij,ij->i", n, w)
+    w_perp = np.where(tube[:, None], w - np.einsum("ij,ij->i", w, u)[:, None] * u, w)
+    curv = (np.einsum("ij,ij->i", w_perp, w_perp) - rdot * rdot) / centre
+    g, b, h = barrier_row(n, rho, rdot, curv, sp.threat_margin_m, HARD_SURFACE_M, a_brake, sp.kappa_per_s, 1.0,
+                          a_brake)
+    rows.add(i, g, b, h, 2.0 / np.maximum(rho - sp.threat_margin_m, 0.05))
+    # Nominal shaping: inside the tube's lateral reach, do not accelerate along the threat's heading.
+    close = tube & (rho <= sp.threat_margin_m + reach[m])
+    strip[i[close]] = u[close]
+    return strip
+
+
