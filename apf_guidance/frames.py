@@ -12,7 +12,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import pymap3d
 
 
 @dataclass(frozen=True)
@@ -28,8 +27,14 @@ class GeoOrigin:
     alt_m: float
 
 
+# The home of a scenario that names none (PX4 SITL's default location, Zurich).
+DEFAULT_HOME = GeoOrigin(47.397742, 8.545594, 488.0)
+
+
 def ned_to_geodetic(ned_m: np.ndarray, origin: GeoOrigin) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Local NED (N,3) or (3,) about ``origin`` to latitude, longitude (deg) and altitude (m)."""
+    import pymap3d  # imported where it is needed (116 ms)
+
     ned = np.asarray(ned_m, dtype=float)
     return pymap3d.ned2geodetic(ned[..., 0], ned[..., 1], ned[..., 2],
                                 origin.lat_deg, origin.lon_deg, origin.alt_m)
@@ -38,6 +43,8 @@ def ned_to_geodetic(ned_m: np.ndarray, origin: GeoOrigin) -> tuple[np.ndarray, n
 def geodetic_to_ned(lat_deg: np.ndarray | float, lon_deg: np.ndarray | float, alt_m: np.ndarray | float,
                     origin: GeoOrigin) -> np.ndarray:
     """Latitude, longitude (deg) and altitude (m) to local NED (...,3) about ``origin``."""
+    import pymap3d
+
     n, e, d = pymap3d.geodetic2ned(lat_deg, lon_deg, alt_m, origin.lat_deg, origin.lon_deg, origin.alt_m)
     return np.stack([np.asarray(n, float), np.asarray(e, float), np.asarray(d, float)], axis=-1)
 
