@@ -11,6 +11,8 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from apf_guidance.config_errors import format_errors
+
 Port = Annotated[int, Field(ge=1, le=65535)]
 NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -85,12 +87,4 @@ def build_config(section: dict[str, Any] | None, overrides: dict[str, Any], sour
     try:
         return EmulatorConfig.model_validate(data)
     except ValidationError as err:
-        lines = []
-        for e in err.errors():
-            key = ".".join(str(p) for p in e["loc"])
-            msg = e["msg"]
-            if e["type"] == "extra_forbidden":
-                msg = "unknown key (see docs/emulator.md for the options)"
-            got = "" if e["type"] == "extra_forbidden" else f" (got {e.get('input')!r})"
-            lines.append(f"{source}: emulator.{key}: {msg}{got}")
-        raise EmulatorConfigError("\n".join(lines)) from None
+        raise EmulatorConfigError(format_errors(err, source, prefix="emulator.", model=EmulatorConfig)) from None

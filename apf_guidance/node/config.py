@@ -1,6 +1,6 @@
 """The node's settings: the scenario's ``guidance:`` section (pydantic, extra keys forbidden) and the CLI.
 
-Every error names the file and the key, like the scenario loader::
+Every error names the file, the key and the fix, like the scenario loader (``config_errors``)::
 
     configs/x.yaml: guidance.telemetry_timeout_s: Input should be greater than 0 (got -1)
 """
@@ -12,6 +12,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from ..config_errors import format_errors
 from ..scenario import Scenario, ScenarioError
 
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -53,20 +54,11 @@ class GuidanceSection(BaseModel):
 
 
 def load_guidance(scenario: Scenario) -> GuidanceSection:
-    """Validate ``scenario.guidance``; ScenarioError naming file and key on a problem."""
+    """Validate ``scenario.guidance``; ScenarioError naming file, key and fix on a problem."""
     try:
         return GuidanceSection.model_validate(scenario.guidance or {})
     except ValidationError as err:
-        lines = []
-        for e in err.errors():
-            loc = ".".join(str(p) for p in e["loc"]) or "(section)"
-            msg = e["msg"].removeprefix("Value error, ")
-            if e["type"] == "extra_forbidden":
-                msg = f"unknown key; known keys are {sorted(GuidanceSection.model_fields)}"
-            got = e.get("input")
-            got_s = "" if e["type"] == "extra_forbidden" or isinstance(got, dict | list) else f" (got {got!r})"
-            lines.append(f"{scenario.source}: guidance.{loc}: {msg}{got_s}")
-        raise ScenarioError("\n".join(lines)) from None
+        raise ScenarioError(format_errors(err, scenario.source, prefix="guidance.", model=GuidanceSection)) from None
 
 
 @dataclass(frozen=True)
