@@ -7,8 +7,10 @@ import numpy as np
 import pytest
 
 from apf_guidance import field
-from apf_guidance.obstacles import Cylinders, ObstacleSet, Spheres
+from apf_guidance.goal_factors import GOAL_FACTORS, variant_names
+from apf_guidance.obstacles import Cylinders, ObstacleSet, Spheres, sphere_clearance
 from apf_guidance.params import ApfParams
+from apf_guidance.scenario import ScenarioError, parse_scenario
 
 VARIANT_PARAMS = {
     "traditional": ApfParams(variant="traditional"),
@@ -393,3 +395,47 @@ def test_threat_factor_switch():
     np.testing.assert_allclose(off.repulsion_threats, field.repulsion_force(pos, goal, rho, n, ApfParams(),
                                                                             apply_factor=False))
     assert np.linalg.norm(on.repulsion_threats) < np.linalg.norm(off.repulsion_threats)
+
+
+# ------------------------------------------------------------------------------ the variant registry
+
+
+@pytest.mark.parametrize("variant", variant_names())
+def test_every_registered_variant_is_a_factor_with_its_gradient(variant, fd_gradient, rng):
+    """The contract a new entry of goal_factors.GOAL_FACTORS must meet: a factor in [0, 1] whose gradient
+    is the finite-difference one, so the improved repulsion stays the negative gradient of its potential."""
+    params = ApfParams(variant=variant)
+    e = np.vstack([rng.normal(size=(8, 3)) * s for s in (0.05, 1.0, 5.0)])
+    p, grad = field.goal_factor(e, params)
+    assert p.shape == (len(e),) and grad.shape == e.shape
+    assert np.all((p >= 0) & (p <= 1))
+    fd = fd_gradient(lambda x: field.goal_factor(x, params)[0].sum(), e, h=1e-5)
+    np.testing.assert_allclose(grad, fd, rtol=1e-5, atol=1e-9)
+    obstacles = ObstacleSet(spheres=Spheres([[0.0, 0.0, 0.0]], [1.0]))
+    dirs = rng.normal(size=(6, 3))
+    pos = dirs / np.linalg.norm(dirs, axis=1, keepdims=True) * 1.8
+    goal = pos + rng.normal(size=(6, 3)) * 2.0
+    potential, force = _rep_pair(obstacles, goal, params)
+    _assert_is_neg_gradient(force(pos), fd_gradient(potential, pos))
+
+
+def test_a_variant_is_one_registry_entry(monkeypatch):
+    """Adding a variant: one function in goal_factors.GOAL_FACTORS; ApfParams, the field and the scenario
+    schema take it from there."""
+    def half(error_m, params):
+        return np.full(len(error_m), 0.5), np.zeros_like(error_m)
+
+    monkeypatch.setitem(GOAL_FACTORS, "half", half)
+    assert "half" in variant_names()
+    p = ApfParams(variant="half")
+    obstacles = ObstacleSet(spheres=Spheres([[0.0, 0.0, 0.0]], [1.0]))
+    pos, goal = np.array([[1.5, 0.0, 0.0]]), np.array([[9.0, 0.0, 0.0]])
+    rho, normal = sphere_clearance(pos, obstacles.spheres)
+    np.testing.assert_allclose(field.repulsion_force(pos, goal, rho, normal, p),
+                               0.5 * field.repulsion_force(pos, goal, rho, normal, p, apply_factor=False))
+    data = {"name": "u", "vehicles": [{"sysid": 1, "start_ned_m": [0, 0, -10]}], "params": {"variant": "half"},
+            "formations": {"a": {"shape": "explicit", "slots_ned_m": [[5, 0, -10]]}}, "schedule": [{"formation": "a"}]}
+    assert parse_scenario(data).params.variant == "half"
+    monkeypatch.delitem(GOAL_FACTORS, "half")
+    with pytest.raises(ScenarioError, match=r"params.variant: Input should be 'improved', 'traditional' or 'gaussian'"):
+        parse_scenario(data)

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
 
 from apf_guidance import formations as fm
+from apf_guidance.bounds import Positive
 
 C = np.array([36.0, -2.0, -10.0])
 
@@ -93,3 +95,46 @@ def test_single_vehicle_everywhere_at_centre_or_circle():
     for s in (fm.grid_slots(1, C, 4.0), fm.line_slots(1, C, 4.0), fm.cross_slots(1, C, 4.0)):
         np.testing.assert_allclose(s, C[None])
     np.testing.assert_allclose(fm.circle_slots(1, C, 2.0), [C + [2.0, 0.0, 0.0]])
+
+
+# ------------------------------------------------------------------------------------ the shape registry
+
+
+@pytest.mark.parametrize("shape", list(fm.SHAPES))
+@pytest.mark.parametrize("n", [1, 4, 9])
+def test_every_registered_shape_gives_n_distinct_slots_at_the_centre_depth(shape, n):
+    """The contract a new entry of formations.SHAPES must meet, with its required keys set to 3 m."""
+    keys = {k.name: 3.0 for k in fm.shape_keys(shape) if k.required}
+    s = fm.shape_slots(shape, n, C, keys)
+    assert s.shape == (n, 3) and np.isfinite(s).all()
+    assert len({tuple(r) for r in np.round(s, 9)}) == n
+    np.testing.assert_allclose(s[:, 2], C[2])
+
+
+def test_shape_keys_come_from_the_generator_signature():
+    assert [(k.name, k.required) for k in fm.shape_keys("grid")] == [("spacing_m", True), ("columns", False)]
+    assert [(k.name, k.required, k.default) for k in fm.shape_keys("line")] == [("spacing_m", True, None),
+                                                                                 ("axis", False, "east")]
+    assert [k.name for k in fm.shape_keys("circle")] == ["radius_m"]
+
+
+def test_a_shape_is_one_registry_entry(monkeypatch):
+    """Adding a shape: one generator and one formations.SHAPES entry; the schema takes the keys, their limits
+    and which are required from the signature (here a vertical column with a new key ``step_m``)."""
+    from apf_guidance.scenario_schema import formation_model
+
+    def column_slots(n: int, center_ned_m: np.ndarray, step_m: Positive) -> np.ndarray:
+        return center_ned_m + np.column_stack([np.zeros(n), np.zeros(n), -step_m * np.arange(n)])
+
+    monkeypatch.setitem(fm.SHAPES, "column", column_slots)
+    model = formation_model()
+    f = model.model_validate({"shape": "column", "center_ned_m": [1, 2, -5], "step_m": 2})
+    np.testing.assert_allclose(f.slots(3), [[1, 2, -5], [1, 2, -7], [1, 2, -9]])
+    for bad, fragment in (({"shape": "column", "center_ned_m": [1, 2, -5]}, "needs 'step_m'"),
+                          ({"shape": "column", "center_ned_m": [1, 2, -5], "step_m": -1}, "greater than 0"),
+                          ({"shape": "column", "center_ned_m": [1, 2, -5], "step_m": 1, "spacing_m": 2},
+                           "does not use ['spacing_m']"),
+                          ({"shape": "grid", "center_ned_m": [1, 2, -5], "spacing_m": 1, "step_m": 2},
+                           "does not use ['step_m']")):
+        with pytest.raises(ValueError, match=re.escape(fragment)):
+            model.model_validate(bad)

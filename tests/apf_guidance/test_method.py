@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from apf_guidance.field import accelerations
-from apf_guidance.method import command
+from apf_guidance.method import METHODS, CommandOutput, Method, command
 from apf_guidance.metrics import arrival_time
 from apf_guidance.params import ApfParams
 from apf_guidance.rollout import rollout, summarize_rollout
@@ -52,6 +52,29 @@ def test_method_key_default_and_validation():
         parse_scenario({**base, "navigation": {"cel_m": 0.3}}, "x.yaml")
     sc = parse_scenario({**base, "safety": {"pair_distance_m": 1.2}, "navigation": {"enabled": False}})
     assert sc.safety.pair_distance_m == 1.2 and not sc.navigation.enabled
+
+
+def test_a_method_is_one_registry_entry(monkeypatch):
+    """Adding a method: one function and one method.METHODS entry; ApfParams, the schema, command() and the
+    roll-out take it from there (here: a method that halves the paper's command)."""
+    seen = []
+
+    def halved(out, pos_m, vel_mps, params, **inputs):
+        seen.append(sorted(inputs))
+        return CommandOutput(out, 0.5 * out.accel_mps2, out.accel_mps2)
+
+    monkeypatch.setitem(METHODS, "halved", Method(halved))
+    sc = _scenario([[0, 0, ALT]], [[6, 0, ALT]], "halved", 2.0)
+    assert sc.params.method == "halved"
+    pos, vel, goal = np.array([[0.0, 0, ALT]]), np.zeros((1, 3)), np.array([[6.0, 0, ALT]])
+    np.testing.assert_allclose(command("halved", pos, vel, goal, sc.params).accel_mps2,
+                               0.5 * accelerations(pos, vel, goal, sc.params).accel_mps2)
+    log = rollout(sc, steps=3)
+    np.testing.assert_allclose(log.accel_ned_mps2[0], 0.5 * accelerations(pos, vel, goal, sc.params).accel_mps2)
+    assert "threats" in seen[0] and "geofence" in seen[0], "every input reaches a method"
+    assert log.safety_modified is None, "no safety layer: nothing of it logged"
+    with pytest.raises(ValueError, match="method must be one of"):
+        command("nope", pos, vel, goal, sc.params)
 
 
 @pytest.mark.parametrize("name", ["local_minimum", "static_obstacles", "moving_threats", "formation_change",

@@ -299,3 +299,101 @@ def test_with_params():
     assert sc2.params.beta == 0.2 and sc.params.beta == ApfParams().beta
     with pytest.raises(ValueError):
         sc.with_params(v_max_mps=-1.0)
+
+
+# ------------------------------------------------------------------------- geometry checks (issue 12)
+
+FENCE = {"min_ned_m": [-10, -10, -30], "max_ned_m": [20, 20, 0]}
+
+# label: (mutation, key path, fragment of the problem, fragment of the fix)
+BAD_GEOMETRY: dict[str, tuple[Callable[[dict], None], str, str, str]] = {
+    "start_underground": (_set("vehicles.1.start_ned_m", [0.0, 4.0, 10.0]), "vehicles.1.start_ned_m",
+                          "sysid 2 starts 10 m below the ground", "give a down <= 0"),
+    "grid_underground": (_set("vehicles", {"count": 2, "center_ned_m": [0, 0, 3], "spacing_m": 4.0}),
+                         "vehicles.center_ned_m", "3 m below the ground", "give a negative down"),
+    "explicit_slot_underground": (_set("formations.a.slots_ned_m", [[10.0, 0.0, -10.0], [10.0, 4.0, 2.0]]),
+                                  "formations.a.slots_ned_m.1", "2 m below the ground", "negative down"),
+    "explicit_slot_outside_fence": (
+        lambda d: (d.update(geofence=FENCE), _set("formations.a.slots_ned_m", [[10, 0, -10], [30, 4, -10]])(d)),
+        "formations.a.slots_ned_m.1", "at [30, 4, -10] is outside the geofence", "widen the geofence"),
+    "shape_slot_outside_fence": (
+        lambda d: (d.update(geofence=FENCE), _set("formations.b", {"shape": "line", "center_ned_m": [0, 0, -10],
+                                                                  "spacing_m": 25.0})(d)),
+        "formations.b", "slot 0 (sysid 1) at [0, -12.5, -10] is outside the geofence", "move center_ned_m"),
+}
+
+
+@pytest.mark.parametrize("label", list(BAD_GEOMETRY))
+def test_bad_geometry_is_rejected_at_load_naming_file_key_and_fix(label, tmp_path):
+    mutate, key_path, what, fix = BAD_GEOMETRY[label]
+    data = copy.deepcopy(BASE)
+    mutate(data)
+    path = _write(tmp_path, label, data)
+    with pytest.raises(ScenarioError) as exc:
+        load_scenario(path)
+    first = str(exc.value).splitlines()[0]
+    assert first.startswith(f"{path}: {key_path}: "), first
+    assert what in first and fix in first, first
+    # a mapping built in code (benchmarks in free space) is checked only on request
+    parse_scenario(data)
+    with pytest.raises(ScenarioError, match=re.escape(key_path)):
+        parse_scenario(data, "x", check_geometry=True)
+
+
+def test_on_the_ground_and_on_the_fence_is_fine(tmp_path):
+    data = copy.deepcopy(BASE)
+    data["vehicles"][0]["start_ned_m"] = [0.0, 0.0, 0.05]          # within the tolerance of the ground
+    data["geofence"] = {"min_ned_m": [0, 0, -30], "max_ned_m": [10, 4, 0]}
+    data["formations"]["b"]["spacing_m"] = 4.0                     # slots on the faces of the fence
+    data["formations"]["b"]["center_ned_m"] = [10.0, 2.0, -10.0]
+    load_scenario(_write(tmp_path, "edge", data))
+
+
+def test_shipped_and_e2e_configs_load(repo_root):
+    paths = sorted((repo_root / "configs").glob("*.yaml")) + sorted((repo_root / "tests/e2e/configs").glob("*.yaml"))
+    assert len(paths) >= 10
+    for path in paths:
+        load_scenario(path)
+
+
+# ------------------------------------------------------------------------------- one config source
+
+
+def test_home_is_one_geo_origin():
+    from apf_guidance.frames import DEFAULT_HOME, GeoOrigin
+
+    assert parse_scenario(BASE).home == DEFAULT_HOME
+    sc = parse_scenario({**BASE, "home": {"lat_deg": 10.5, "lon_deg": -20.25, "alt_msl_m": 100.0}})
+    assert sc.home == GeoOrigin(10.5, -20.25, 100.0)
+    assert (sc.home_lat_deg, sc.home_lon_deg, sc.home_alt_msl_m) == (10.5, -20.25, 100.0)
+
+
+def test_unknown_key_names_the_closest_known_key():
+    with pytest.raises(ScenarioError) as exc:
+        parse_scenario({**BASE, "params": {"vmax_mps": 3.0}}, "x.yaml")
+    assert str(exc.value).startswith("x.yaml: params.vmax_mps: unknown key; did you mean 'v_max_mps'?")
+    data = copy.deepcopy(BASE)
+    data["obstacles"] = [{**SPHERE, "radius": 2.0}]
+    with pytest.raises(ScenarioError, match=r"obstacles.0.sphere.radius: unknown key; did you mean 'radius_m'"):
+        parse_scenario(data, "x.yaml")
+
+
+def test_a_shape_rejects_keys_it_does_not_use():
+    data = copy.deepcopy(BASE)
+    data["formations"]["b"]["radius_m"] = 3.0
+    with pytest.raises(ScenarioError, match=re.escape("formations.b: shape 'line' does not use ['radius_m']")):
+        parse_scenario(data, "x.yaml")
+    data["formations"]["b"] = {"shape": "explicit", "slots_ned_m": [[0, 0, -10]] * 2, "spacing_m": 3.0}
+    with pytest.raises(ScenarioError, match=re.escape("shape 'explicit' takes only 'slots_ned_m'")):
+        parse_scenario(data, "x.yaml")
+
+
+def test_the_pure_core_does_not_import_pydantic_or_yaml():
+    import subprocess
+    import sys
+
+    code = ("import sys; import apf_guidance.rollout, apf_guidance.method, apf_guidance.metrics, "
+            "apf_guidance.scenario, apf_guidance.safety, apf_guidance.formations; "
+            "print(sorted(m for m in ('pydantic', 'yaml') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]", out.stdout + out.stderr
