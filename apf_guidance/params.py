@@ -7,7 +7,7 @@ the project uses local NED (z down) everywhere a vector crosses a boundary.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Annotated
 
 from .bounds import NonNegative, OneOf, Positive, check_fields
@@ -75,16 +75,21 @@ class ApfParams:
     # scenario that omits params.method gets "safe" (scenario_schema.DEFAULT_METHOD, docs/science.md "Safety
     # beyond the paper"), and the five paper configs select "paper" explicitly.
     method: Annotated[str, OneOf(method_names)] = "paper"
-    # True when k_fri was derived from k_att and mass_kg (not an input; with_() derives it again)
-    k_fri_derived: bool = field(default=False, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        if self.k_fri is None:
+        derived = self.k_fri is None
+        if derived:
             k_att, mass = self.k_att, self.mass_kg
             if isinstance(k_att, (int, float)) and isinstance(mass, (int, float)) and k_att >= 0 and mass > 0:
                 object.__setattr__(self, "k_fri", critical_friction(k_att, mass))
-                object.__setattr__(self, "k_fri_derived", True)
+        # not a field: the value (k_fri) is what compares, prints and goes into logs
+        object.__setattr__(self, "_k_fri_derived", derived)
         check_fields(self)
+
+    @property
+    def k_fri_derived(self) -> bool:
+        """k_fri was derived from k_att and mass_kg (not given); ``with_`` derives it again."""
+        return self._k_fri_derived
 
     @property
     def interaction_range(self) -> float:
