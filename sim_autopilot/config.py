@@ -11,8 +11,6 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from apf_guidance.config_errors import format_errors
-
 Port = Annotated[int, Field(ge=1, le=65535)]
 NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -87,4 +85,6 @@ def build_config(section: dict[str, Any] | None, overrides: dict[str, Any], sour
     try:
         return EmulatorConfig.model_validate(data)
     except ValidationError as err:
+        from apf_guidance.config_errors import format_errors  # the formatter every config section shares
+
         raise EmulatorConfigError(format_errors(err, source, prefix="emulator.", model=EmulatorConfig)) from None
