@@ -92,3 +92,11 @@ def test_hundred_uavs_arrive_within_a_minute():
     sc, _, s = _run("hundred_uavs")
     assert sc.duration_s <= 60.0
     assert max(v.arrival_time_s for v in s.vehicles) < 60.0
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_friction_is_the_critical_damping_of_the_config_gains(name):
+    """k_fri is derived from the k_att and mass a config gives (none of the five sets k_fri)."""
+    p = load_scenario(CONFIGS / f"{name}.yaml").params
+    assert p.k_fri_derived
+    assert p.k_fri == pytest.approx(2.0 * np.sqrt(p.k_att * p.mass_kg))
