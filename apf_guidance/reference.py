@@ -62,7 +62,11 @@ def goal_factor_and_slope(rho_g: float, p: ApfParams) -> tuple[float, float]:
         r2 = p.gaussian_radius_m ** 2
         g = math.exp(-rho_g * rho_g / r2)
         return 1.0 - g, 2.0 * rho_g / r2 * g
-    return 1.0, 0.0
+    if p.variant == "traditional":
+        return 1.0, 0.0
+    # an independent transcription on purpose: a new entry of goal_factors.GOAL_FACTORS needs its own here
+    raise NotImplementedError(f"reference: no transcription of variant {p.variant!r}; add it to "
+                              "goal_factor_and_slope (tests/apf_guidance/test_reference.py runs every variant)")
 
 
 def sphere_clearance_normal(x: Vec, centre: Vec, radius: float) -> tuple[float, Vec]:
