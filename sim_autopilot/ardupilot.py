@@ -13,7 +13,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as M
 
+from . import airframe
 from .autopilot import (
     ACC_BITS,
     ACCEPTED,
@@ -29,35 +32,65 @@ from .autopilot import (
     Setpoint,
     Target,
     VehicleView,
+    register,
     rotate_yaw,
 )
 
-STABILIZE, ALT_HOLD, AUTO, GUIDED, LOITER, RTL, LAND, POSHOLD, BRAKE = 0, 2, 3, 4, 5, 6, 9, 16, 17
-MODE_NAMES = {STABILIZE: "STABILIZE", 1: "ACRO", ALT_HOLD: "ALT_HOLD", AUTO: "AUTO", GUIDED: "GUIDED",
-              LOITER: "LOITER", RTL: "RTL", 7: "CIRCLE", LAND: "LAND", 11: "DRIFT", 13: "SPORT", 14: "FLIP",
-              15: "AUTOTUNE", POSHOLD: "POSHOLD", BRAKE: "BRAKE", 18: "THROW", 19: "AVOID_ADSB",
-              20: "GUIDED_NOGPS", 21: "SMART_RTL"}
+# ArduCopter's custom modes (Copter::Mode::Number), from pymavlink's mode map
+MODE_NAMES: dict[int, str] = dict(mavutil.mode_mapping_acm)
+_MODE = {name: number for number, name in MODE_NAMES.items()}
+STABILIZE, ACRO, ALT_HOLD, AUTO, GUIDED = (_MODE[k] for k in ("STABILIZE", "ACRO", "ALT_HOLD", "AUTO", "GUIDED"))
+LOITER, RTL, LAND, SPORT, POSHOLD, BRAKE = (_MODE[k] for k in ("LOITER", "RTL", "LAND", "SPORT", "POSHOLD", "BRAKE"))
 _HOLDING = {STABILIZE, ALT_HOLD, LOITER, POSHOLD, BRAKE}  # no pilot input here: these hover in place
 _TAKEOFF_MODES = {GUIDED, LOITER, ALT_HOLD, POSHOLD}
 _TAKEOFF_NEEDS_NAV_OK = {ALT_HOLD, POSHOLD}  # has_user_takeoff(must_navigate): only with param3 != 0
 _POS_CONTROLLED = {GUIDED, AUTO, RTL, LAND, LOITER, POSHOLD, BRAKE}
-_ARMABLE = {STABILIZE, ALT_HOLD, GUIDED, LOITER, POSHOLD, BRAKE, 1, 13}
+_ARMABLE = {STABILIZE, ALT_HOLD, GUIDED, LOITER, POSHOLD, BRAKE, ACRO, SPORT}
+# the ArduCopter data streams of REQUEST_DATA_STREAM (MAV_DATA_STREAM) and what each carries here
+DATA_STREAMS = {M.MAV_DATA_STREAM_EXTENDED_STATUS: (M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_GPS_RAW_INT),
+                M.MAV_DATA_STREAM_POSITION: (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED),
+                M.MAV_DATA_STREAM_EXTRA1: (M.MAVLINK_MSG_ID_ATTITUDE,),
+                M.MAV_DATA_STREAM_EXTRA3: (M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,)}
 
 
+@register
 class ArduPilotAutopilot(Autopilot):
     flavor = "ardupilot"
     reject = FAILED
-    mav_autopilot = 3  # MAV_AUTOPILOT_ARDUPILOTMEGA
+    mav_autopilot = M.MAV_AUTOPILOT_ARDUPILOTMEGA
+    airframe = airframe.ARDUCOPTER
+    set_mode_ack_command = M.MAVLINK_MSG_ID_SET_MODE  # a SET_MODE message is ACKed with "command" 11
+    broadcast_commands = None  # executes broadcast commands; ignores others' silently
+    ack_misaddressed = False
+    unknown_message_result = FAILED
+    unknown_interval_result = FAILED  # and MESSAGE_INTERVAL 0
+    has_protocol_version = False  # no PROTOCOL_VERSION: 519 is UNSUPPORTED
+    data_streams = DATA_STREAMS
+    checks_setpoint_velocity = True  # a NaN or huge velocity stops and holds (mode_guided.init(true))
+    param_encoding = M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+    software_version = (4 << 24) | (5 << 16) | 255  # 4.5 release
+    home_position_local = False
+
+    @classmethod
+    def stock_params(cls, sysid: int, failsafe_action: str) -> dict[str, float]:
+        # stock ArduCopter 4.7 values (the emulator's airframe response uses ANGLE_MAX, PSC_JERK_*, ATC_INPUT_TC
+        # as the defaults of sim_autopilot/airframe.py; WPNAV_* are reported for clients such as the node)
+        return {"SYSID_THISMAV": float(sysid), "GUID_TIMEOUT": 3.0, "DISARM_DELAY": 10.0,
+                "WPNAV_SPEED_UP": 250.0, "LAND_SPEED": 50.0, "RTL_ALT": 1500.0,
+                "WPNAV_SPEED": 1000.0, "WPNAV_ACCEL": 250.0, "ANGLE_MAX": 3000.0,
+                "PSC_JERK_XY": 5.0, "PSC_JERK_Z": 5.0, "ATC_INPUT_TC": 0.15, "FS_GCS_ENABLE": 0.0}
+
+    def firmware_stream_hz(self, msgid: int) -> float | None:
+        """Copter's MAVn_* / SRn_* stream rates all default to 0 (GCS_MAVLink_Parameters.cpp): nothing but
+        the HEARTBEAT until a ground station or companion asks."""
+        return 1.0 if msgid == M.MAVLINK_MSG_ID_HEARTBEAT else 0.0
+
+    def offboard_timeout_s(self) -> float:
+        return self.params["GUID_TIMEOUT"]
 
     def __init__(self, sysid: int, **kw) -> None:
         super().__init__(sysid, **kw)
         self.custom_mode = STABILIZE
-        # stock ArduCopter 4.7 values (the emulator's airframe response uses ANGLE_MAX, PSC_JERK_*, ATC_INPUT_TC
-        # as the defaults of sim_autopilot/airframe.py; WPNAV_* are reported for clients such as the node)
-        self.params = {"SYSID_THISMAV": float(sysid), "GUID_TIMEOUT": 3.0, "DISARM_DELAY": 10.0,
-                       "WPNAV_SPEED_UP": 250.0, "LAND_SPEED": 50.0, "RTL_ALT": 1500.0,
-                       "WPNAV_SPEED": 1000.0, "WPNAV_ACCEL": 250.0, "ANGLE_MAX": 3000.0,
-                       "PSC_JERK_XY": 5.0, "PSC_JERK_Z": 5.0, "ATC_INPUT_TC": 0.15, "FS_GCS_ENABLE": 0.0}
         self.last_sp_s = -math.inf
         self.sp_kind = "none"  # none | pos | vel | acc: what the last accepted target commands
 

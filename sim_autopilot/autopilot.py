@@ -12,17 +12,24 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as M
+
+from .airframe import Airframe
 
 NAN3 = (math.nan, math.nan, math.nan)
 
-# MAV_RESULT
-ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
-# MAV_SEVERITY
-SEV_CRITICAL, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 4, 5, 6
-# MAV_LANDED_STATE
-LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 1, 2, 3, 4
-# SET_POSITION_TARGET type_mask bits (set = ignore)
-POS_BITS, VEL_BITS, ACC_BITS, FORCE_BIT, YAW_BIT, YAW_RATE_BIT = 7, 56, 448, 512, 1024, 2048
+ACCEPTED, TEMPORARILY_REJECTED = M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_TEMPORARILY_REJECTED
+DENIED, UNSUPPORTED, FAILED = M.MAV_RESULT_DENIED, M.MAV_RESULT_UNSUPPORTED, M.MAV_RESULT_FAILED
+SEV_CRITICAL, SEV_WARNING = M.MAV_SEVERITY_CRITICAL, M.MAV_SEVERITY_WARNING
+SEV_NOTICE, SEV_INFO = M.MAV_SEVERITY_NOTICE, M.MAV_SEVERITY_INFO
+LANDED_ON_GROUND, LANDED_IN_AIR = M.MAV_LANDED_STATE_ON_GROUND, M.MAV_LANDED_STATE_IN_AIR
+LANDED_TAKEOFF, LANDED_LANDING = M.MAV_LANDED_STATE_TAKEOFF, M.MAV_LANDED_STATE_LANDING
+# SET_POSITION_TARGET type_mask bits (set = ignore), POSITION_TARGET_TYPEMASK
+POS_BITS = M.POSITION_TARGET_TYPEMASK_X_IGNORE | M.POSITION_TARGET_TYPEMASK_Y_IGNORE | M.POSITION_TARGET_TYPEMASK_Z_IGNORE
+VEL_BITS = M.POSITION_TARGET_TYPEMASK_VX_IGNORE | M.POSITION_TARGET_TYPEMASK_VY_IGNORE | M.POSITION_TARGET_TYPEMASK_VZ_IGNORE
+ACC_BITS = M.POSITION_TARGET_TYPEMASK_AX_IGNORE | M.POSITION_TARGET_TYPEMASK_AY_IGNORE | M.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+FORCE_BIT, YAW_BIT = M.POSITION_TARGET_TYPEMASK_FORCE_SET, M.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+YAW_RATE_BIT = M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 FORCE_SET_MAGIC = 21196.0  # MAV_CMD_COMPONENT_ARM_DISARM param2 that forces the action
 
 
@@ -79,12 +86,53 @@ def used_axes(type_mask: int, first_bit: int) -> np.ndarray:
 BRAKE_SPEED_MPS = 0.5  # above this, holding starts with a braking phase (zero-velocity target)
 
 
-class Autopilot:
-    """Common state machine; flavours override the hooks named ``_*`` and the mode tables."""
+REGISTRY: dict[int, type[Autopilot]] = {}
 
-    flavor = "generic"
+
+def register(cls: type[Autopilot]) -> type[Autopilot]:
+    """Class decorator: make a flavour selectable by its MAV_AUTOPILOT id and its name (sim_autopilot.flavours)."""
+    REGISTRY[cls.mav_autopilot] = cls
+    return cls
+
+
+class Autopilot:
+    """Common state machine; flavours override the hooks named ``_*``, the mode tables and the protocol
+    hooks below (class attributes and small methods the emulator asks instead of comparing names)."""
+
+    flavor = "generic"  # the name the CLI and the config use
+    default = False  # the flavour used when none is asked for
     reject = TEMPORARILY_REJECTED  # result for a refused command
-    mav_autopilot = 0
+    mav_autopilot = M.MAV_AUTOPILOT_GENERIC
+    airframe: Airframe | None = None  # the stock airframe response (airframe.py) of ``response: airframe``
+    set_mode_ack_command = M.MAVLINK_MSG_ID_SET_MODE  # the "command" a SET_MODE message is ACKed with
+    broadcast_commands: frozenset[int] | None = None  # commands obeyed with target_system 0; None: all
+    ack_misaddressed = False  # answer FAILED to a command for another component/system (else: ignore silently)
+    unknown_message_result = FAILED  # REQUEST_MESSAGE of an id it cannot send
+    unknown_interval_result = FAILED  # GET_MESSAGE_INTERVAL of an id it cannot stream
+    has_protocol_version = False  # answers REQUEST_PROTOCOL_VERSION (PROTOCOL_VERSION #300)
+    data_streams: dict[int, tuple[int, ...]] = {}  # REQUEST_DATA_STREAM ids it obeys -> the message ids they carry
+    checks_setpoint_velocity = False  # the flavour reacts to a bad velocity itself (else: dropped and counted)
+    param_encoding = M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE  # AUTOPILOT_VERSION capability bit
+    software_version = 0  # AUTOPILOT_VERSION flight_sw_version (major << 24 | minor << 16 | patch << 8 | type)
+    home_position_local = True  # HOME_POSITION carries the local x/y/z of home (ArduPilot leaves them 0)
+
+    @classmethod
+    def stock_params(cls, sysid: int, failsafe_action: str) -> dict[str, float]:
+        """The firmware's stock parameters this flavour reports and obeys (PARAM protocol)."""
+        return {}
+
+    def firmware_stream_hz(self, msgid: int) -> float | None:
+        """The stock stream rate of ``msgid`` on every link with ``streams: firmware``; None: the configured rate."""
+        return None
+
+    def interval_refused(self, msgid: int, response_target: float) -> bool:
+        """SET_MESSAGE_INTERVAL of a streamable id that the flavour still refuses (FAILED)."""
+        return False
+
+    def offboard_timeout_s(self) -> float:
+        """How long an external setpoint stays valid (COM_OF_LOSS_T, GUID_TIMEOUT): the emulator never
+        applies one that waited longer than this since it was received."""
+        return math.inf
 
     def __init__(self, sysid: int, *, a_max_mps2: float, v_max_mps: float, home_alt_msl_m: float,
                  failsafe_action: str = "hold") -> None:
@@ -104,7 +152,7 @@ class Autopilot:
         self.flew_since_arming = False
         self.failsafe = False
         self.outbox: list[tuple] = []  # ("text", severity, text) | ("event", kind, text)
-        self.params: dict[str, float] = {}
+        self.params: dict[str, float] = self.stock_params(sysid, failsafe_action)
         self._last_view: VehicleView | None = None
 
     # ------------------------------------------------------------------ outputs
@@ -257,20 +305,20 @@ class Autopilot:
     def command(self, cmd: int, p: tuple[float, ...], t_s: float, view: VehicleView) -> int | None:
         """A COMMAND_LONG/INT for this autopilot; the MAV_RESULT, or None if the emulator handles it."""
         self._last_view = view
-        if cmd == 400:  # MAV_CMD_COMPONENT_ARM_DISARM
+        if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
             arm = self._arm_action(p[0])
             if arm is None:
                 return UNSUPPORTED
             return self.arm_disarm(arm, self._forced(arm, p[1]), t_s, view)
-        if cmd == 176:  # MAV_CMD_DO_SET_MODE
+        if cmd == M.MAV_CMD_DO_SET_MODE:
             if not all(math.isfinite(x) for x in p[:3]):
                 return DENIED
             return self.set_mode_command(int(p[0]) & 0xFF, p[1], p[2], t_s, view)
-        if cmd == 22:  # MAV_CMD_NAV_TAKEOFF
+        if cmd == M.MAV_CMD_NAV_TAKEOFF:
             return self.takeoff(p[6], t_s, view, p[2])
-        if cmd == 21:  # MAV_CMD_NAV_LAND
+        if cmd == M.MAV_CMD_NAV_LAND:
             return self.land(t_s, view)
-        if cmd == 20:  # MAV_CMD_NAV_RETURN_TO_LAUNCH
+        if cmd == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             return self.rtl(t_s, view)
         return None
 

@@ -8,6 +8,7 @@ import logging
 import signal
 import sys
 
+from . import flavours
 from .config import EmulatorConfig, EmulatorConfigError, build_config
 
 
@@ -19,7 +20,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     src = p.add_mutually_exclusive_group()
     src.add_argument("--n", type=int, help="number of vehicles on a grid, sysids 1..N (default 1)")
     src.add_argument("--scenario", help="scenario YAML (the offline simulator's); its 'emulator:' section sets defaults")
-    p.add_argument("--flavor", choices=["px4", "ardupilot"], help=f"autopilot behaviour (default {d.flavor})")
+    p.add_argument("--flavor", choices=flavours.names(), help=f"autopilot behaviour (default {d.flavor})")
     p.add_argument("--base-port", type=int, help=f"guidance of sysid S at BASE+S, GCS at BASE (default {d.base_port})")
     p.add_argument("--gcs-port", type=int, help="ground-station port (default: BASE)")
     p.add_argument("--vehicle-port-base", type=int,

@@ -11,6 +11,8 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from . import flavours
+
 Port = Annotated[int, Field(ge=1, le=65535)]
 NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -25,7 +27,7 @@ class EmulatorConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    flavor: Literal["px4", "ardupilot"] = "px4"
+    flavor: Literal[flavours.names()] = flavours.names()[0]  # type: ignore[valid-type]  # the registered flavours
     base_port: Port = 14550  # vehicle S sends to 127.0.0.1:(base_port + S); GCS at base_port
     gcs_port: Port | None = None  # default: base_port
     vehicle_port_base: Annotated[int, Field(ge=0, le=65535)] | None = None  # local port base+S; 0: ephemeral

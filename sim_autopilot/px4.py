@@ -13,7 +13,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as M
 
+from . import airframe
 from .autopilot import (
     ACC_BITS,
     ACCEPTED,
@@ -29,12 +32,21 @@ from .autopilot import (
     Setpoint,
     Target,
     VehicleView,
+    register,
     rotate_yaw,
     used_axes,
 )
 
-MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD, MAIN_STABILIZED = 1, 2, 3, 4, 5, 6, 7
-SUB_READY, SUB_TAKEOFF, SUB_LOITER, SUB_MISSION, SUB_RTL, SUB_LAND = 1, 2, 3, 4, 5, 6
+# px4_custom_mode.h, as pymavlink has it
+MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL = (mavutil.PX4_CUSTOM_MAIN_MODE_MANUAL, mavutil.PX4_CUSTOM_MAIN_MODE_ALTCTL,
+                                         mavutil.PX4_CUSTOM_MAIN_MODE_POSCTL)
+MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD = (mavutil.PX4_CUSTOM_MAIN_MODE_AUTO, mavutil.PX4_CUSTOM_MAIN_MODE_ACRO,
+                                       mavutil.PX4_CUSTOM_MAIN_MODE_OFFBOARD)
+MAIN_STABILIZED = mavutil.PX4_CUSTOM_MAIN_MODE_STABILIZED
+SUB_READY, SUB_TAKEOFF, SUB_LOITER = (mavutil.PX4_CUSTOM_SUB_MODE_AUTO_READY, mavutil.PX4_CUSTOM_SUB_MODE_AUTO_TAKEOFF,
+                                      mavutil.PX4_CUSTOM_SUB_MODE_AUTO_LOITER)
+SUB_MISSION, SUB_RTL, SUB_LAND = (mavutil.PX4_CUSTOM_SUB_MODE_AUTO_MISSION, mavutil.PX4_CUSTOM_SUB_MODE_AUTO_RTL,
+                                  mavutil.PX4_CUSTOM_SUB_MODE_AUTO_LAND)
 
 
 def pack_mode(main: int, sub: int = 0) -> int:
@@ -57,19 +69,41 @@ MODE_NAMES = {POSCTL: "POSCTL", ALTCTL: "ALTCTL", OFFBOARD: "OFFBOARD", AUTO_TAK
 _NEEDS_RC = {pack_mode(MAIN_MANUAL), pack_mode(MAIN_STABILIZED), pack_mode(MAIN_ACRO)}
 
 
+@register
 class Px4Autopilot(Autopilot):
     flavor = "px4"
+    default = True
     reject = TEMPORARILY_REJECTED
-    mav_autopilot = 12  # MAV_AUTOPILOT_PX4
+    mav_autopilot = M.MAV_AUTOPILOT_PX4
+    airframe = airframe.PX4
+    set_mode_ack_command = M.MAV_CMD_DO_SET_MODE  # commander turns SET_MODE into a DO_SET_MODE command
+    # evaluate_target_ok: only these may be broadcast; any other misaddressed command is answered FAILED
+    broadcast_commands = frozenset({M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, M.MAV_CMD_REQUEST_PROTOCOL_VERSION})
+    ack_misaddressed = True
+    unknown_message_result = M.MAV_RESULT_DENIED
+    unknown_interval_result = ACCEPTED  # and MESSAGE_INTERVAL 0 (not available)
+    has_protocol_version = True
+    param_encoding = M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+    software_version = (1 << 24) | (15 << 16) | (0 << 8) | 255  # 1.15.0 release
+
+    @classmethod
+    def stock_params(cls, sysid: int, failsafe_action: str) -> dict[str, float]:
+        # stock PX4 1.15 values (reported; airframe.py has the response)
+        return {"MAV_SYS_ID": float(sysid), "COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 4.0 if failsafe_action == "land" else 0.0,
+                "COM_DISARM_PRFLT": 10.0, "COM_DISARM_LAND": 2.0, "MIS_TAKEOFF_ALT": 2.5,
+                "MPC_TKO_SPEED": 1.5, "MPC_LAND_SPEED": 0.7, "RTL_RETURN_ALT": 30.0,
+                "MPC_XY_VEL_MAX": 12.0, "MPC_ACC_HOR_MAX": 3.0, "MPC_TILTMAX_AIR": 45.0, "MPC_JERK_MAX": 8.0}
+
+    def interval_refused(self, msgid: int, response_target: float) -> bool:
+        """PX4 refuses to change HEARTBEAT and any response target (param7) other than 0."""
+        return msgid == M.MAVLINK_MSG_ID_HEARTBEAT or (math.isfinite(response_target) and round(response_target) != 0)
+
+    def offboard_timeout_s(self) -> float:
+        return self.params["COM_OF_LOSS_T"]
 
     def __init__(self, sysid: int, **kw) -> None:
         super().__init__(sysid, **kw)
         self.custom_mode = AUTO_LOITER
-        self.params = {"MAV_SYS_ID": float(sysid), "COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 4.0 if self.failsafe_action == "land" else 0.0,
-                       "COM_DISARM_PRFLT": 10.0, "COM_DISARM_LAND": 2.0, "MIS_TAKEOFF_ALT": 2.5,
-                       "MPC_TKO_SPEED": 1.5, "MPC_LAND_SPEED": 0.7, "RTL_RETURN_ALT": 30.0,
-                       "MPC_XY_VEL_MAX": 12.0, "MPC_ACC_HOR_MAX": 3.0, "MPC_TILTMAX_AIR": 45.0,
-                       "MPC_JERK_MAX": 8.0}  # stock PX4 1.15 values (reported; airframe.py has the response)
         self.last_sp_s = -math.inf
         self.sp_target = Target()
 
