@@ -1,16 +1,17 @@
 """UDP endpoints, per-datagram MAVLink decoding with drop counters, signing, and link fault injection.
 
-One asyncio datagram socket per vehicle on 127.0.0.1. Every datagram is parsed on its own (a truncated
-packet never swallows the next datagram); whatever is not a valid, accepted MAVLink 2 (or 1) message is
-counted by reason and dropped. Fault injection (loss, latency, jitter) applies to both directions and is
-specified in simulated time.
+One non-blocking UDP socket per vehicle on 127.0.0.1, read by the emulator at every physics step (so a
+step never runs on stale input). Every datagram is parsed on its own (a truncated packet never swallows
+the next datagram); whatever is not a valid, accepted MAVLink 2 (or 1) message is counted by reason and
+dropped. Fault injection (loss, latency, jitter) applies to both directions and runs in simulated time.
 """
 
 from __future__ import annotations
 
-import asyncio
 import hashlib
+import heapq
 import random
+import socket
 import struct
 from collections import Counter
 from collections.abc import Callable
@@ -142,44 +143,80 @@ class LinkFaults:
         return self.loss > 0 or self.latency_s > 0 or self.jitter_s > 0
 
 
-class VehicleEndpoint(asyncio.DatagramProtocol):
-    """The UDP socket of one vehicle; hands datagrams to ``on_datagram(index, data, addr)``."""
+class DelayLine:
+    """Datagrams held back by injected latency, released by simulated time (``release(t_s)``)."""
 
-    def __init__(self, index: int, on_datagram: Callable[[int, bytes, tuple], None], faults: LinkFaults,
-                 speedup: float, rng: random.Random) -> None:
+    def __init__(self) -> None:
+        self._heap: list = []
+        self._seq = 0
+
+    def hold(self, due_t_s: float, fn: Callable, *args) -> None:
+        self._seq += 1
+        heapq.heappush(self._heap, (due_t_s, self._seq, fn, args))
+
+    def release(self, t_s: float) -> None:
+        heap = self._heap
+        while heap and heap[0][0] <= t_s:
+            _, _, fn, args = heapq.heappop(heap)
+            fn(*args)
+
+
+MAX_READ_PER_PUMP = 4096  # datagrams read from one socket in one go (the rest waits for the next step)
+
+
+class VehicleEndpoint:
+    """The UDP socket of one vehicle (non-blocking, read by the emulator at every physics step).
+
+    ``read()`` returns what arrived (after injected loss; delayed datagrams go through ``delay``, stamped
+    in simulated time by ``now_s()``); ``send`` sends at once or after the injected latency."""
+
+    def __init__(self, index: int, sock: socket.socket, faults: LinkFaults, rng: random.Random,
+                 delay: DelayLine, now_s: Callable[[], float], on_late: Callable[[int, bytes, tuple], None]) -> None:
         self.index = index
-        self.on_datagram = on_datagram
+        self.sock = sock
         self.faults = faults
-        self.speedup = speedup
         self.rng = rng
-        self.transport: asyncio.DatagramTransport | None = None
-        self.loop: asyncio.AbstractEventLoop | None = None
+        self.delay = delay
+        self.now_s = now_s
+        self.on_late = on_late
+        self.closed = False
         self.tx_packets = 0
         self.tx_dropped = 0
+        self.tx_errors = 0
 
-    def connection_made(self, transport) -> None:  # type: ignore[override]
-        self.transport = transport
-        self.loop = asyncio.get_running_loop()
+    @property
+    def port(self) -> int:
+        return self.sock.getsockname()[1]
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
 
     def _delay_s(self) -> float:
         f = self.faults
-        return (f.latency_s + (self.rng.random() * f.jitter_s if f.jitter_s else 0.0)) / self.speedup
+        return f.latency_s + (self.rng.random() * f.jitter_s if f.jitter_s else 0.0)
 
-    def datagram_received(self, data: bytes, addr) -> None:  # type: ignore[override]
-        if self.faults.active:
-            if self.faults.loss and self.rng.random() < self.faults.loss:
-                return
-            delay = self._delay_s()
-            if delay > 0:
-                self.loop.call_later(delay, self.on_datagram, self.index, data, addr)
-                return
-        self.on_datagram(self.index, data, addr)
-
-    def error_received(self, exc) -> None:  # ICMP port unreachable when nobody listens yet: normal
-        pass
+    def read(self) -> list[tuple[bytes, tuple]]:
+        out = []
+        recv = self.sock.recvfrom
+        for _ in range(MAX_READ_PER_PUMP):
+            try:
+                data, addr = recv(65536)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:  # e.g. ICMP errors reported on the socket: nothing to read
+                continue
+            if self.faults.active:
+                if self.faults.loss and self.rng.random() < self.faults.loss:
+                    continue
+                delay = self._delay_s()
+                if delay > 0:
+                    self.delay.hold(self.now_s() + delay, self.on_late, self.index, data, addr)
+                    continue
+            out.append((data, addr))
+        return out
 
     def send(self, data: bytes, addr: tuple) -> None:
-        if self.transport is None or self.transport.is_closing():
+        if self.closed:
             return
         if self.faults.active:
             if self.faults.loss and self.rng.random() < self.faults.loss:
@@ -187,20 +224,34 @@ class VehicleEndpoint(asyncio.DatagramProtocol):
                 return
             delay = self._delay_s()
             if delay > 0:
-                self.loop.call_later(delay, self._sendto, data, addr)
+                self.delay.hold(self.now_s() + delay, self._sendto, data, addr)
                 return
         self._sendto(data, addr)
 
     def _sendto(self, data: bytes, addr: tuple) -> None:
-        if self.transport is not None and not self.transport.is_closing():
+        if self.closed:
+            return
+        try:
+            self.sock.sendto(data, addr)
             self.tx_packets += 1
-            self.transport.sendto(data, addr)
+        except OSError:  # a full send buffer or nobody listening: the datagram is lost, as UDP may
+            self.tx_errors += 1
+
+    def close(self) -> None:
+        if not self.closed:
+            self.closed = True
+            self.sock.close()
 
 
-async def open_endpoint(index: int, port: int, on_datagram, faults: LinkFaults, speedup: float,
-                        rng: random.Random) -> VehicleEndpoint:
+def open_endpoint(index: int, port: int, faults: LinkFaults, rng: random.Random, delay: DelayLine,
+                  now_s: Callable[[], float], on_late) -> VehicleEndpoint:
     """Bind 127.0.0.1:``port`` (0: any free port) for vehicle ``index``."""
-    loop = asyncio.get_running_loop()
-    _, proto = await loop.create_datagram_endpoint(
-        lambda: VehicleEndpoint(index, on_datagram, faults, speedup, rng), local_addr=(HOST, port))
-    return proto
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        sock.bind((HOST, port))
+    except OSError:
+        sock.close()
+        raise
+    sock.setblocking(False)
+    return VehicleEndpoint(index, sock, faults, rng, delay, now_s, on_late)

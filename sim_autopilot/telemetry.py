@@ -1,0 +1,162 @@
+"""What a vehicle sends: one builder per message id (``BUILDERS``), from the physics state and its autopilot.
+
+Builders read the emulator's state (positions in the shared frame, NED z down) and return a pymavlink
+message in the vehicle's own frame: LOCAL_POSITION_NED about its EKF origin, geodetic messages from the
+shared frame through the scenario home. ``time_boot_ms`` is simulated time.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as M
+
+from apf_guidance.frames import ned_to_geodetic
+
+from .network import ProtocolVersionMessage
+
+if TYPE_CHECKING:
+    from .emulator import Emulator, Vehicle
+
+G_MPS2 = 9.80665
+# AUTOPILOT_VERSION capabilities both stacks set and the emulator implements (not claimed: FTP,
+# SET_ATTITUDE_TARGET, SET_POSITION_TARGET_GLOBAL_INT, SET_ACTUATOR_TARGET, FLIGHT_TERMINATION, TERRAIN).
+CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                | M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE | M.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY)
+SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL | M.MAV_SYS_STATUS_SENSOR_3D_MAG
+           | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | M.MAV_SYS_STATUS_SENSOR_GPS
+           | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | M.MAV_SYS_STATUS_AHRS)
+
+
+def _i16(x: float) -> int:
+    return max(-32768, min(32767, int(round(x))))
+
+
+def _e7(deg: float) -> int:
+    return int(round(float(deg) * 1e7))
+
+
+def geodetic(emu: Emulator):
+    """(lat, lon, alt) arrays of every vehicle, with positioning noise; computed once per physics step."""
+    if emu._geo_step != emu.steps:
+        pos = emu.pos
+        if emu.cfg.noise_sigma_m > 0:
+            pos = pos + emu.cfg.noise_sigma_m * emu.rng.standard_normal(pos.shape)
+        emu._geo = ned_to_geodetic(pos, emu.home)
+        emu._geo_step = emu.steps
+    return emu._geo
+
+
+def heartbeat(emu: Emulator, v: Vehicle):
+    typ, autopilot, base, custom, status = v.ap.heartbeat()
+    return M.MAVLink_heartbeat_message(typ, autopilot, base, custom, status, 3)
+
+
+def local_position_ned(emu: Emulator, v: Vehicle):
+    i = v.i
+    p = emu.pos[i] - v.offset_ned_m
+    if emu.cfg.noise_sigma_m > 0:
+        p = p + emu.cfg.noise_sigma_m * emu.rng.standard_normal(3)
+    vel = emu.vel[i]
+    return M.MAVLink_local_position_ned_message(emu.time_boot_ms, p[0], p[1], p[2], vel[0], vel[1], vel[2])
+
+
+def global_position_int(emu: Emulator, v: Vehicle):
+    lat, lon, alt = geodetic(emu)
+    i = v.i
+    vn, ve, vd = emu.vel[i]
+    rel_alt_m = -(emu.pos[i, 2] - v.offset_ned_m[2] - v.ap.home_ned_m[2])
+    return M.MAVLink_global_position_int_message(
+        emu.time_boot_ms, _e7(lat[i]), _e7(lon[i]), int(round(alt[i] * 1000)), int(round(rel_alt_m * 1000)),
+        _i16(vn * 100), _i16(ve * 100), _i16(vd * 100), int(round(math.degrees(emu.yaw[i]) * 100)) % 36000)
+
+
+def attitude(emu: Emulator, v: Vehicle):
+    """Roll and pitch of the thrust vector that produces the applied acceleration (no attitude dynamics)."""
+    i = v.i
+    yaw = float(emu.yaw[i])
+    an, ae, ad = emu.acc[i]
+    c, s = math.cos(yaw), math.sin(yaw)
+    fwd, right = c * an + s * ae, -s * an + c * ae
+    g = G_MPS2 - ad
+    return M.MAVLink_attitude_message(emu.time_boot_ms, math.atan2(right, g), -math.atan2(fwd, g), yaw, 0.0, 0.0, 0.0)
+
+
+def sys_status(emu: Emulator, v: Vehicle):
+    health = SENSORS
+    if v.ap.prearm_ok(emu.t_s):  # PX4: health bit only (not present/enabled), as SYS_STATUS.hpp
+        health |= M.MAV_SYS_STATUS_PREARM_CHECK
+    return M.MAVLink_sys_status_message(SENSORS, SENSORS, health, 200, 12600, -1, 100, 0, 0, 0, 0, 0, 0)
+
+
+def extended_sys_state(emu: Emulator, v: Vehicle):
+    return M.MAVLink_extended_sys_state_message(M.MAV_VTOL_STATE_UNDEFINED, v.ap.landed_state())
+
+
+def home_position(emu: Emulator, v: Vehicle):
+    h = v.ap.home_ned_m
+    lat, lon, alt = ned_to_geodetic(h + v.offset_ned_m, emu.home)
+    if not v.ap.home_position_local:
+        h = (0.0, 0.0, 0.0)
+    return M.MAVLink_home_position_message(_e7(lat), _e7(lon), int(round(float(alt) * 1000)), h[0], h[1], h[2],
+                                           [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(emu.t_s * 1e6))
+
+
+def gps_global_origin(emu: Emulator, v: Vehicle):
+    o = v.origin
+    return M.MAVLink_gps_global_origin_message(_e7(o.lat_deg), _e7(o.lon_deg), int(round(o.alt_m * 1000)),
+                                               int(emu.t_s * 1e6))
+
+
+def gps_raw_int(emu: Emulator, v: Vehicle):
+    lat, lon, alt = geodetic(emu)
+    i = v.i
+    return M.MAVLink_gps_raw_int_message(int(emu.t_s * 1e6), M.GPS_FIX_TYPE_3D_FIX, _e7(lat[i]), _e7(lon[i]),
+                                         int(round(alt[i] * 1000)), 80, 120, int(np.hypot(*emu.vel[i, :2]) * 100),
+                                         65535, 16)
+
+
+def battery_status(emu: Emulator, v: Vehicle):
+    return M.MAVLink_battery_status_message(0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, 2500,
+                                            [4200, 4200, 4200] + [65535] * 7, -1, -1, -1, 100)
+
+
+def autopilot_version(emu: Emulator, v: Vehicle):
+    ap = v.ap
+    return M.MAVLink_autopilot_version_message(CAPABILITIES | ap.param_encoding, ap.software_version, 0, 0, 0,
+                                               [0] * 8, [0] * 8, [0] * 8, 0, 0, v.sysid, [0] * 18)
+
+
+def protocol_version(emu: Emulator, v: Vehicle):
+    return ProtocolVersionMessage(200, 100, 200) if v.ap.has_protocol_version else None
+
+
+Builder = Callable[["Emulator", "Vehicle"], "M.MAVLink_message | None"]
+# Messages that can be streamed (SET_MESSAGE_INTERVAL) and requested (REQUEST_MESSAGE), by id.
+STREAMED: dict[int, Builder] = {
+    M.MAVLINK_MSG_ID_HEARTBEAT: heartbeat,
+    M.MAVLINK_MSG_ID_SYS_STATUS: sys_status,
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: local_position_ned,
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: global_position_int,
+    M.MAVLINK_MSG_ID_ATTITUDE: attitude,
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: extended_sys_state,
+    M.MAVLINK_MSG_ID_HOME_POSITION: home_position,
+    M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: gps_global_origin,
+    M.MAVLINK_MSG_ID_GPS_RAW_INT: gps_raw_int,
+    M.MAVLINK_MSG_ID_BATTERY_STATUS: battery_status,
+}
+STREAMABLE = tuple(STREAMED)
+# ...and the ones that can only be requested.
+BUILDERS: dict[int, Builder] = {**STREAMED, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: autopilot_version,
+                                ProtocolVersionMessage.id: protocol_version}
+
+
+def build(emu: Emulator, v: Vehicle, msgid: int):
+    """The message ``msgid`` of vehicle ``v`` now, or None if the vehicle cannot send it."""
+    builder = BUILDERS.get(msgid)
+    return None if builder is None else builder(emu, v)
