@@ -58,12 +58,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--signing-key", dest="signing_key_file", help="MAVLink 2 signing key file (32 bytes, 64 hex, or passphrase)")
     p.add_argument("--log", dest="log_path", help="ground-truth MCAP log file")
     p.add_argument("--stats-interval", dest="stats_interval_s", type=float, help="simulated s between stats lines (0 off)")
+    p.add_argument("--stats-file", metavar="PATH",
+                   help="rewrite PATH (atomically) with a JSON object of real-time lag, setpoint ages and what was "
+                        "superseded, expired or deduplicated, every status period and at exit (docs/emulator.md)")
     p.add_argument("--seed", type=int, help="random seed (noise, loss, jitter)")
     p.add_argument("-v", "--verbose", action="store_true", help="log every mode/arming event")
     return p.parse_args(argv)
 
 
-_NOT_CONFIG = {"n", "scenario", "duration", "verbose"}
+_NOT_CONFIG = {"n", "scenario", "duration", "verbose", "stats_file"}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -90,7 +93,8 @@ def main(argv: list[str] | None = None) -> int:
         print("--n: between 1 and 250 vehicles", file=sys.stderr)
         return 2
     try:
-        return asyncio.run(run_emulator(cfg, scenario, args.n, args.duration, install_signals=True))
+        return asyncio.run(run_emulator(cfg, scenario, args.n, args.duration, install_signals=True,
+                                        stats_file=args.stats_file))
     except KeyboardInterrupt:
         return 0
     except OSError as err:
@@ -101,13 +105,14 @@ def main(argv: list[str] | None = None) -> int:
 
 
 async def run_emulator(cfg: EmulatorConfig, scenario, n: int | None, duration_s: float | None,
-                       install_signals: bool = False) -> int:
+                       install_signals: bool = False, stats_file: str | None = None) -> int:
     """Build, announce, run and summarise one emulator; returns the exit status."""
     import contextlib
 
     from .emulator import Emulator
 
     emu = Emulator(cfg, scenario, n)
+    emu.stats_file = stats_file
     if install_signals:
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
@@ -133,6 +138,12 @@ async def run_emulator(cfg: EmulatorConfig, scenario, n: int | None, duration_s:
                 writer.event(inc.t_s, inc.sysid, "incident", inc.text())
             writer.__exit__(None, None, None)
     print(emu.stats_line(), file=sys.stderr)
+    rep = emu.stats_report()
+    print(f"sim_autopilot {'real time' if rep['real_time'] else 'NOT real time'}: physics lag max "
+          f"{rep['lag_max_s']:.3f} sim-s, beyond {rep['lag_bound_s']:.3f} s for "
+          f"{100 * rep['lag_over_bound_frac']:.1f} % of {rep['wall_s']:.1f} s wall; setpoints superseded "
+          f"{rep['setpoints_superseded']}, expired {rep['setpoints_expired']}; commands deduplicated "
+          f"{rep['commands_deduplicated']}", file=sys.stderr)
     print(emu.truth.summary(), file=sys.stderr)
     for inc in emu.truth.incidents:
         print("  " + inc.text(), file=sys.stderr)

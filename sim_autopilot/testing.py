@@ -1,4 +1,10 @@
-"""Test helpers for clients of the emulator: free UDP ports, a plain pymavlink client, simulated-time waits.
+"""Test helpers for clients of the emulator: free UDP ports, a plain pymavlink client, and barriers in
+simulated time, so that protocol tests wait for the emulator's steps, never for wall-clock sleeps.
+
+The emulator reads every socket at every physics step, so after ``sim_steps(emu, 2)`` everything sent
+before the call has been acted on (the step under way may have read its sockets just before the datagram
+arrived; the next one cannot miss it). A test can also drive an emulator itself: ``emu.open()`` then
+``emu.step(n)`` in the test thread, no event loop, no clock.
 
 Used by tests/sim_autopilot; handy for any test that drives an in-process :class:`Emulator`.
 """
@@ -97,8 +103,9 @@ class Client:
         self.send(M.MAVLink_set_position_target_local_ned_message(
             0, self.sysid if target is None else target, 1, frame, type_mask, *pos, *vel, *acc, yaw, 0.0))
 
-    def start_stream(self, period_s: float, make) -> None:
-        """Send ``make()`` (args of ``setpoint``) every ``period_s`` real seconds in a thread."""
+    def start_stream(self, period_s: float, make, emu: Emulator | None = None) -> None:
+        """Send ``make()`` (args of ``setpoint``) every ``period_s`` in a thread: simulated seconds paced by
+        ``emu``'s steps when given (the rate holds however loaded the machine is), else real seconds."""
         self.stop_stream()
         self._stop.clear()
 
@@ -106,7 +113,13 @@ class Client:
             while not self._stop.is_set():
                 kw = make()
                 self.setpoint(**kw)
-                time.sleep(period_s)
+                if emu is None:
+                    time.sleep(period_s)
+                else:
+                    try:
+                        sim_wait(emu, period_s, timeout=10.0, stop=self._stop)
+                    except AssertionError:
+                        return
 
         self._stream = threading.Thread(target=run, daemon=True)
         self._stream.start()
@@ -121,13 +134,29 @@ class Client:
         return self.wait("LOCAL_POSITION_NED", timeout=timeout)
 
 
-def sim_wait(emu: Emulator, sim_s: float, timeout: float = 30.0) -> None:
-    """Block until ``sim_s`` more simulated seconds have passed."""
-    end_t = emu.t_s + sim_s
+def _wait_until(emu: Emulator, done, timeout: float, stop: threading.Event | None = None) -> None:
     deadline = time.monotonic() + timeout
-    while emu.t_s < end_t:
-        if time.monotonic() > deadline:
-            raise AssertionError("emulator did not advance")
-        time.sleep(0.005)
+    with emu.stepped:
+        while not done():
+            if stop is not None and stop.is_set():
+                return
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise AssertionError("emulator did not advance")
+            emu.stepped.wait(min(left, 0.5))
+
+
+def sim_wait(emu: Emulator, sim_s: float, timeout: float = 30.0, stop: threading.Event | None = None) -> None:
+    """Block until ``sim_s`` more simulated seconds have passed (woken by the emulator's steps; the
+    timeout, in wall seconds, only catches an emulator that stopped)."""
+    end_steps = emu.steps + max(0, int(round(sim_s / emu.dt_s)))
+    _wait_until(emu, lambda: emu.steps >= end_steps, timeout, stop)
+
+
+def sim_steps(emu: Emulator, n_steps: int = 2, timeout: float = 30.0) -> None:
+    """The barrier: block until ``n_steps`` more physics steps have run. Each step reads every socket, so
+    with n_steps >= 2 whatever was sent before the call has been handled."""
+    end_steps = emu.steps + n_steps
+    _wait_until(emu, lambda: emu.steps >= end_steps, timeout)
 
 

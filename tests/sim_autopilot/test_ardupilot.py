@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from sim_autopilot.testing import M, sim_wait
+from sim_autopilot.testing import M, sim_steps, sim_wait
 
 ACC_ONLY, VEL_ONLY, POS_ONLY = 3135, 3527, 3576
 
@@ -22,7 +22,7 @@ def test_guided_takeoff_targets_and_timeout(make_emulator, clients):
     assert hb.base_mode == 81 | 128 and hb.custom_mode == 4  # GUIDED_ENABLED only once airborne
     # targets are ignored while landed
     c.setpoint(VEL_ONLY, vel=(1, 0, 0))
-    sim_wait(emu, 0.5)
+    sim_steps(emu)  # the barrier: everything sent is handled
     assert np.all(emu.pos[0] == 0) and emu.vehicles[0].stats["setpoint_ignored_disarmed_or_landed"] >= 1
     assert c.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 4) == 0
     assert c.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 4) == M.MAV_RESULT_FAILED  # not landed any more
@@ -31,7 +31,7 @@ def test_guided_takeoff_targets_and_timeout(make_emulator, clients):
     assert abs(c.lpn().z + 4.0) < 0.1
     assert c.wait("HEARTBEAT").base_mode == 81 | 8 | 128  # position controller active
     # velocity target, then silence: GUID_TIMEOUT (3 s) brakes and holds
-    c.start_stream(0.1 / 6, lambda: {"type_mask": VEL_ONLY, "vel": (1.0, 0.5, 0.0)})
+    c.start_stream(0.1, lambda: {"type_mask": VEL_ONLY, "vel": (1.0, 0.5, 0.0)}, emu=emu)
     sim_wait(emu, 4.0)
     c.drain()
     m = c.lpn()
@@ -53,10 +53,10 @@ def test_guided_takeoff_targets_and_timeout(make_emulator, clients):
     assert np.allclose([m.x, m.y, m.z], [2, -1, -6], atol=0.05)
     # a bad type_mask combination (pos + acc without vel) stops and holds
     c.setpoint(0b110000111000 | 0, pos=(9, 9, -9), acc=(1, 1, 1))
-    sim_wait(emu, 0.5)
+    sim_steps(emu)  # the barrier: everything sent is handled
     assert emu.vehicles[0].stats["setpoint_unsupported_type_mask_combination"] == 1
     # acceleration-only target (Copter 4.1+), then land
-    c.start_stream(0.02 / 6, lambda: {"type_mask": ACC_ONLY, "acc": (0.2, 0.0, 0.0)})
+    c.start_stream(0.02, lambda: {"type_mask": ACC_ONLY, "acc": (0.2, 0.0, 0.0)}, emu=emu)
     sim_wait(emu, 1.0)
     c.stop_stream()
     assert emu.vel[0, 0] > 0.1

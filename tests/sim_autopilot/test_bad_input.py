@@ -7,7 +7,7 @@ import struct
 
 import numpy as np
 
-from sim_autopilot.testing import M, sim_wait
+from sim_autopilot.testing import M, sim_steps, sim_wait
 
 VEL_ONLY = 3527
 
@@ -25,11 +25,11 @@ def test_signing_rejects_unsigned_and_wrongly_signed(make_emulator, clients, tmp
     assert c.hb.get_msgbuf()[2] & 0x01  # incompat_flags: signed
     c.send(M.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))
     c.setpoint(VEL_ONLY, vel=(1, 0, 0))
-    sim_wait(emu, 0.5)
+    sim_steps(emu)  # the barrier: everything sent is handled
     assert not emu.vehicles[0].ap.armed and emu.vehicles[0].stats["signing_rejected"] == 2
     c.conn.setup_signing(b"\x01" * 32, sign_outgoing=True)  # wrong key
     c.send(M.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))
-    sim_wait(emu, 0.5)
+    sim_steps(emu)  # the barrier: everything sent is handled
     assert not emu.vehicles[0].ap.armed and emu.vehicles[0].stats["signing_rejected"] == 3
     c.conn.setup_signing(key, sign_outgoing=True)
     assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
@@ -117,7 +117,7 @@ def test_fuzz_then_fly(make_emulator, clients):
         fz.sendto(data, dest)
         n_sent += 1
         if k % 500 == 0:  # let the emulator keep up a little (UDP may still drop some: fine)
-            sim_wait(emu, 0.0, timeout=5)
+            sim_steps(emu, 2, timeout=5)
     fz.close()
     assert n_sent >= 100_000
     sim_wait(emu, 1.0)
@@ -127,7 +127,7 @@ def test_fuzz_then_fly(make_emulator, clients):
     assert not v.ap.armed and np.all(emu.pos[0] == 0.0) and np.all(emu.vel[0] == 0.0)
     # It still flies correctly.
     c.drain()
-    c.start_stream(0.02 / 4, lambda: {"type_mask": VEL_ONLY, "vel": (0.0, 0.0, -1.0)})
+    c.start_stream(0.02, lambda: {"type_mask": VEL_ONLY, "vel": (0.0, 0.0, -1.0)}, emu=emu)
     sim_wait(emu, 1.5)
     assert c.command(176, 1, 6) == 0
     assert c.command(400, 1) == 0

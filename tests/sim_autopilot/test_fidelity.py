@@ -87,7 +87,7 @@ def test_px4_offboard_loss_action_return(make_emulator, clients):
     c = clients(base + 1)
     c.send(M.MAVLink_param_set_message(1, 1, b"COM_OBL_RC_ACT", 3.0, M.MAV_PARAM_TYPE_REAL32))
     assert c.wait("PARAM_VALUE", lambda p: p.param_id == "COM_OBL_RC_ACT").param_value == 3.0
-    c.start_stream(0.02 / 10, lambda: {"type_mask": VEL_ONLY, "vel": (0.5, 0, -1.0)})
+    c.start_stream(0.02, lambda: {"type_mask": VEL_ONLY, "vel": (0.5, 0, -1.0)}, emu=emu)
     sim_wait(emu, 1.5)
     assert c.command(M.MAV_CMD_DO_SET_MODE, 1, 6) == 0
     assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
@@ -122,7 +122,7 @@ def test_ardupilot_modes_targets_and_acks(make_emulator, clients):
     assert c.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 4) == 0
     sim_wait(emu, 4.0)
     # Re-selecting GUIDED while flying a velocity target changes nothing (Copter::set_mode returns at once)
-    c.start_stream(0.05 / 10, lambda: {"type_mask": VEL_ONLY, "vel": (1.0, 0, 0)})
+    c.start_stream(0.05, lambda: {"type_mask": VEL_ONLY, "vel": (1.0, 0, 0)}, emu=emu)
     sim_wait(emu, 2.0)
     assert c.command(M.MAV_CMD_DO_SET_MODE, 1, 4) == 0
     sim_wait(emu, 0.5)

@@ -6,7 +6,7 @@ import time
 import numpy as np
 
 from sim_autopilot.px4 import AUTO_LOITER, AUTO_TAKEOFF, OFFBOARD, POSCTL
-from sim_autopilot.testing import M, free_base_port, sim_wait
+from sim_autopilot.testing import M, free_base_port, sim_steps, sim_wait
 
 ACC_ONLY = 3135
 VEL_ONLY = 3527
@@ -98,13 +98,13 @@ def test_arm_offboard_exact_acceleration_and_failsafe(make_emulator, clients):
     # armed: OFFBOARD needs the setpoint stream first
     assert c.command(M.MAV_CMD_DO_SET_MODE, 1, 6) == M.MAV_RESULT_TEMPORARILY_REJECTED
     # setpoint stream: hover (zero acceleration) then OFFBOARD; base_mode 145 (armed + CUSTOM + STABILIZE)
-    c.start_stream(0.02 / 4, lambda: {"type_mask": ACC_ONLY, "acc": (0, 0, 0)})
+    c.start_stream(0.02, lambda: {"type_mask": ACC_ONLY, "acc": (0, 0, 0)}, emu=emu)
     sim_wait(emu, 1.5)
     assert c.command(M.MAV_CMD_DO_SET_MODE, 157, 6) == 0
     assert c.wait("HEARTBEAT", lambda h: h.custom_mode == OFFBOARD).base_mode == 145
     # constant acceleration: LPN samples follow p0 + v0 t + a t^2 / 2 (float32 telemetry)
     a = np.array([0.4, -0.3, -0.1])
-    c.start_stream(0.02 / 4, lambda: {"type_mask": ACC_ONLY, "acc": tuple(a)})
+    c.start_stream(0.02, lambda: {"type_mask": ACC_ONLY, "acc": tuple(a)}, emu=emu)
     sim_wait(emu, 0.3)
     c.drain()
     s0 = c.lpn()
@@ -115,17 +115,17 @@ def test_arm_offboard_exact_acceleration_and_failsafe(make_emulator, clients):
         np.testing.assert_allclose([s.x, s.y, s.z], p0 + v0 * dt + 0.5 * a * dt**2, atol=2e-4)
         np.testing.assert_allclose([s.vx, s.vy, s.vz], v0 + a * dt, atol=1e-5)
     # velocity and position setpoints through the internal controller
-    c.start_stream(0.02 / 4, lambda: {"type_mask": VEL_ONLY, "vel": (0.5, 0.0, 0.0)})
+    c.start_stream(0.02, lambda: {"type_mask": VEL_ONLY, "vel": (0.5, 0.0, 0.0)}, emu=emu)
     sim_wait(emu, 4.0)
     c.drain()
     assert abs(c.lpn().vx - 0.5) < 0.05
-    c.start_stream(0.02 / 4, lambda: {"type_mask": POS_ONLY, "pos": (1.0, 2.0, -3.0)})
+    c.start_stream(0.02, lambda: {"type_mask": POS_ONLY, "pos": (1.0, 2.0, -3.0)}, emu=emu)
     sim_wait(emu, 10.0)
     c.drain()
     m = c.lpn()
     assert np.allclose([m.x, m.y, m.z], [1, 2, -3], atol=0.05)
     # setpoint loss: after COM_OF_LOSS_T the vehicle holds position in POSCTL
-    c.start_stream(0.02 / 4, lambda: {"type_mask": VEL_ONLY, "vel": (1.0, 0.0, 0.0)})
+    c.start_stream(0.02, lambda: {"type_mask": VEL_ONLY, "vel": (1.0, 0.0, 0.0)}, emu=emu)
     sim_wait(emu, 2.0)
     c.stop_stream()
     c.wait("STATUSTEXT", lambda s: "offboard" in s.text.lower(), timeout=5)
@@ -140,7 +140,7 @@ def test_arm_offboard_exact_acceleration_and_failsafe(make_emulator, clients):
 def test_failsafe_land_and_auto_disarm(make_emulator, clients):
     emu, base = make_emulator(n=1, speedup=8.0, failsafe_action="land")
     c = clients(base + 1)
-    c.start_stream(0.02 / 8, lambda: {"type_mask": VEL_ONLY, "vel": (0, 0, -1.0)})
+    c.start_stream(0.02, lambda: {"type_mask": VEL_ONLY, "vel": (0, 0, -1.0)}, emu=emu)
     sim_wait(emu, 1.5)
     assert c.command(M.MAV_CMD_DO_SET_MODE, 1, 6) == 0  # disarmed: OFFBOARD once the stream runs
     assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
@@ -164,7 +164,7 @@ def test_preflight_auto_disarm_and_denials(make_emulator, clients):
     c.setpoint(ACC_ONLY, acc=(1, 0, 0), target=7)
     c.setpoint(ACC_ONLY, acc=(float("nan"), 0, 0))
     c.setpoint(ACC_ONLY, acc=(1, 0, 0), frame=21)
-    sim_wait(emu, 0.5)
+    sim_steps(emu)  # the barrier: everything sent is handled
     v = emu.vehicles[0]
     assert v.stats["wrong_target"] == 1 and v.stats["setpoint_not_finite_or_huge"] == 1
     assert v.stats["setpoint_unsupported_frame"] == 1
@@ -178,6 +178,6 @@ def test_preflight_auto_disarm_and_denials(make_emulator, clients):
     port = emu.ports()[1]
     mav = M.MAVLink(None, 255, 190)
     rogue.sendto(M.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(mav), ("127.0.0.1", port))
-    sim_wait(emu, 0.5)
+    sim_steps(emu)  # the barrier: everything sent is handled
     rogue.close()
     assert v.stats["unexpected_source"] == 1 and not v.ap.armed
