@@ -60,12 +60,12 @@ def _engine_command(emu: Emulator, v: Vehicle, cmd: int, p: tuple, peer: int, fo
         if msgid not in telemetry.STREAMABLE or not math.isfinite(us) or ap.interval_refused(msgid, p[6]):
             return FAILED
         if us == 0:
-            steps = emu.default_steps(v, msgid, peer)
+            steps = emu.streams.default_steps(v, msgid, peer)
         elif us < 0:
             steps = 0
         else:
             steps = max(1, int(round(us * 1e-6 / emu.dt_s)))
-        emu.set_interval(v, peer, msgid, steps)
+        emu.streams.set_interval(v, peer, msgid, steps)
         return ACCEPTED
     if cmd == M.MAV_CMD_GET_MESSAGE_INTERVAL:
         # interval_us: 0 = not available, -1 = disabled

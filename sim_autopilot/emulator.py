@@ -10,16 +10,15 @@ Endpoint contract (see docs/emulator.md): vehicle S owns one UDP socket on 127.0
 traffic from it to 127.0.0.1:(base_port + S) (its guidance node) and to 127.0.0.1:gcs_port (default
 base_port, the ground station); it obeys what comes back from those two addresses on that socket.
 
-Rooms: swarm.py (physics state and step), telemetry.py (what is sent), intake.py (what is received, once
-per step, newest setpoint wins), commands.py / services.py / setpoints.py (the handlers), routing.py (peers,
-addressing, relay), flavours.py (PX4, ArduPilot), realtime.py (lag and the stats file). This module keeps
-the vehicles, the schedule of streams and periodic work, and the run loop.
+Rooms: swarm.py (physics state and step), telemetry.py (what is sent), streams.py (when), intake.py
+(what is received, once per step, newest setpoint wins), commands.py / services.py / setpoints.py (the
+handlers), routing.py (peers, addressing, relay), flavours.py (PX4, ArduPilot), realtime.py (lag and the
+stats file). This module keeps the vehicles, the step with its periodic work, and the run loop.
 """
 
 from __future__ import annotations
 
 import asyncio
-import heapq
 import logging
 import math
 import random
@@ -35,7 +34,7 @@ from apf_guidance.frames import GeoOrigin, ned_to_geodetic
 from apf_guidance.obstacles import ObstacleSet, Spheres
 from apf_guidance.scenario import Scenario
 
-from . import flavours, telemetry
+from . import flavours, streams, telemetry
 from .autopilot import FAILED, SEV_WARNING, Autopilot, VehicleView
 from .config import EmulatorConfig
 from .intake import Intake
@@ -51,12 +50,14 @@ from .network import (
 )
 from .realtime import DEFAULT_LAG_BOUND_S, RealTime, percentiles_ms, write_json_atomic
 from .routing import PEER_GCS, PEER_GUIDANCE, Router
+from .streams import Streams
 from .swarm import Swarm
 from .threats import ThreatField
 from .truth import TruthMonitor
 
 log = logging.getLogger("sim_autopilot")
 
+HEARTBEAT = telemetry.M.MAVLINK_MSG_ID_HEARTBEAT
 FLAVOR_TICK_HZ = 50.0
 MAX_BATCH_STEPS = 20  # physics steps run back to back before the loop yields (each step reads the sockets)
 STATS_FILE_WALL_S = 1.0  # the stats file is rewritten at least this often (wall seconds)
@@ -138,8 +139,6 @@ class Emulator:
         self.stats_file: str | None = None
         self.steps = 0
         self.t_s = 0.0
-        self._heap: list = []
-        self._heap_seq = 0
         self._stop = False
         self._geo_step = -1
         self._geo = None
@@ -150,6 +149,7 @@ class Emulator:
         self.stats = Counter()
         self.router = Router(self)
         self.intake = Intake(self)
+        self.streams = Streams(self)
         self.delay = DelayLine()
         self.by_sysid: dict[int, Vehicle] = {}
         self.vehicles: list[Vehicle] = []
@@ -222,36 +222,8 @@ class Emulator:
             v.last_warn_s = self.t_s
             self.router.statustext(v, SEV_WARNING, f"sim: dropped {key} (total {v.stats[key]})")
 
-    # ================================================================== streams
     def steps_of(self, rate_hz: float) -> int:
-        return 0 if rate_hz <= 0 else max(1, int(round(1.0 / (rate_hz * self.dt_s))))
-
-    def set_interval(self, v: Vehicle, peer: int, msgid: int, interval_steps: int) -> None:
-        v.streams[peer][msgid] = interval_steps
-        v.gen[peer][msgid] = g = v.gen[peer].get(msgid, 0) + 1
-        if interval_steps > 0:
-            # spread vehicles over the period so that not all send in the same step
-            first = self.steps + 1 + (v.i * 7 + msgid) % interval_steps
-            self._heap_seq += 1
-            heapq.heappush(self._heap, (first, self._heap_seq, v.i, peer, msgid, g))
-
-    def default_steps(self, v: Vehicle, msgid: int, peer: int = PEER_GUIDANCE) -> int:
-        """Default interval (physics steps) of a streamed message on a link. The guidance link streams
-        at the configured rates (a companion link, like PX4's onboard mode); the GCS link at the rates of
-        PX4's normal mode (LOCAL_POSITION_NED 1 Hz, GLOBAL_POSITION_INT 5 Hz, ATTITUDE 15 Hz by default),
-        so a ground station is not flooded with the controller's 50 Hz stream. With ``streams: firmware``
-        the flavour may have stock rates of its own (ArduCopter: nothing but the HEARTBEAT until asked)."""
-        c = self.cfg
-        if c.streams == "firmware":
-            hz = v.ap.firmware_stream_hz(msgid)
-            if hz is not None:
-                return self.steps_of(hz)
-        lpn, gpi, att = ((c.gcs_lpn_rate_hz, c.gcs_gpi_rate_hz, c.gcs_attitude_rate_hz) if peer == PEER_GCS
-                         else (c.lpn_rate_hz, c.gpi_rate_hz, c.attitude_rate_hz))
-        hz = {telemetry.M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: lpn, telemetry.M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: gpi,
-              telemetry.M.MAVLINK_MSG_ID_ATTITUDE: att, telemetry.M.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
-              telemetry.M.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5}.get(msgid, 1.0)
-        return self.steps_of(hz)
+        return streams.steps_of(rate_hz, self.dt_s)
 
     # ================================================================== stepping
     def open(self) -> None:
@@ -261,13 +233,10 @@ class Emulator:
             v.endpoint = open_endpoint(v.i, self.cfg.vehicle_port(v.sysid), faults, self.pyrng, self.delay,
                                        lambda: self.t_s, self.intake.on_late)
             self.intake.register(v)
-        for v in self.vehicles:
-            for peer in (PEER_GUIDANCE, PEER_GCS):
-                for msgid in telemetry.STREAMABLE:
-                    self.set_interval(v, peer, msgid, self.default_steps(v, msgid, peer))
+        self.streams.start()
         for v in self.vehicles:  # MAVLink 2 from the first packet: a heartbeat right away
-            self.router.send_message(v, PEER_GUIDANCE, telemetry.M.MAVLINK_MSG_ID_HEARTBEAT)
-            self.router.send_message(v, PEER_GCS, telemetry.M.MAVLINK_MSG_ID_HEARTBEAT)
+            self.router.send_message(v, PEER_GUIDANCE, HEARTBEAT)
+            self.router.send_message(v, PEER_GCS, HEARTBEAT)
             v.ap.tick(0.0, self.view(v))
             self.sync(v)
 
@@ -297,15 +266,7 @@ class Emulator:
                 for v in self.vehicles:
                     v.ap.tick(k_t, self.view(v))
                     self.sync(v)
-            heap = self._heap
-            while heap and heap[0][0] <= k:
-                _, _, i, peer, msgid, g = heapq.heappop(heap)
-                v = self.vehicles[i]
-                if v.gen[peer].get(msgid) != g:
-                    continue
-                self.router.send_message(v, peer, msgid)
-                self._heap_seq += 1
-                heapq.heappush(heap, (k + v.streams[peer][msgid], self._heap_seq, i, peer, msgid, g))
+            self.streams.send_due(k)
             if relay_every and k % relay_every == 0 and self.n > 1:
                 self.router.relay()
             if threat_every and k % threat_every == 0:

@@ -84,7 +84,7 @@ def on_request_data_stream(emu: Emulator, v: Vehicle, m, peer: int, extra) -> No
     ids = set().union(*streams.values()) if m.req_stream_id == M.MAV_DATA_STREAM_ALL else streams.get(m.req_stream_id, ())
     steps = emu.steps_of(m.req_message_rate) if m.start_stop else 0
     for msgid in ids:
-        emu.set_interval(v, peer, msgid, steps)
+        emu.streams.set_interval(v, peer, msgid, steps)
 
 
 def on_set_gps_global_origin(emu: Emulator, v: Vehicle, m, peer: int, extra) -> None:

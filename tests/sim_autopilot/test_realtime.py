@@ -197,3 +197,21 @@ def test_cli_writes_the_stats_file(tmp_path):
         assert rep[key] == 0
     assert "sim_autopilot t=" in proc.stderr  # the status line is still there
     assert not list(tmp_path.glob(".*tmp"))  # written atomically: no temporary left behind
+
+
+def test_a_stalled_run_loop_is_reported_as_lag(make_emulator):
+    """Block the emulator's event loop for 0.3 wall-s: the lag it reports is at least that (x speedup)."""
+    import threading
+    import time
+
+    from sim_autopilot.testing import sim_wait
+
+    emu, _ = make_emulator(n=1, speedup=2.0)
+    sim_wait(emu, 0.2)
+    blocked = threading.Event()
+    emu.loop.call_soon_threadsafe(lambda: (blocked.set(), time.sleep(0.3)))
+    assert blocked.wait(10)
+    sim_wait(emu, 1.0)  # it catches up and goes on
+    rep = emu.stats_report()
+    assert rep["lag_max_s"] >= 0.3 * 2.0 - 2 * emu.dt_s
+    assert rep["lag_over_bound_frac"] > 0.0 and rep["t_sim_s"] >= 1.2
