@@ -1,21 +1,26 @@
 """Benchmark the emulator: N vehicles in one process, LOCAL_POSITION_NED at 50 Hz each, neighbour relay,
 and 50 Hz acceleration setpoints in from one load-generator process; prints CPU use and achieved rates.
 
-    python tools/bench_emulator.py --n 100 --seconds 20 [--relay-rate 10] [--no-relay-batch]
+    python tools/bench_emulator.py --n 100 --seconds 20 [--relay-rate 10] [--no-relay-batch] [--hogs 2]
 
 Numbers, not assertions: the emulator runs in a subprocess (its CPU time is measured from /proc), the
 load generator in this process (one socket per vehicle, udpin on BASE+S, like N guidance nodes).
+``--hogs K`` runs K busy-loop processes beside it (a loaded companion computer); the emulator's own
+real-time verdict (its --stats-file) is printed at the end.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import selectors
 import socket
 import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -35,11 +40,15 @@ def main() -> None:
     ap.add_argument("--relay-rate", type=float, default=10.0)
     ap.add_argument("--no-relay-batch", action="store_true")
     ap.add_argument("--setpoint-rate", type=float, default=50.0)
+    ap.add_argument("--hogs", type=int, default=0, help="CPU-hog processes to run beside the emulator")
     args = ap.parse_args()
+    load0 = os.getloadavg()[0]
+    stats_file = Path(tempfile.mkdtemp(prefix="bench_emulator_")) / "stats.json"
+    hogs = [subprocess.Popen([sys.executable, "-c", "while 1: pass"]) for _ in range(args.hogs)]
     n = args.n
     base = free_base_port(n + 1)  # the GCS port and one guidance port per vehicle
     cmd = [sys.executable, "-m", "sim_autopilot", "--n", str(n), "--base-port", str(base), "--vehicle-port-base", "0",
-           "--relay-rate", str(args.relay_rate), "--stats-interval", "0"]
+           "--relay-rate", str(args.relay_rate), "--stats-interval", "0", "--stats-file", str(stats_file)]
     if args.no_relay_batch:
         cmd.append("--no-relay-batch")
     sel = selectors.DefaultSelector()
@@ -57,16 +66,18 @@ def main() -> None:
                                                                          0, 0).pack(enc) for s in socks}
     addr: dict[int, tuple] = {}
     lpn = relay = other = 0
-    warm_s = 3.0
-    t_start = time.monotonic()
+    warm_s = 3.0  # after the emulator's first datagram (its start-up, imports included, can take seconds)
+    t_start = None
     cpu0 = None
-    next_sp = t_start
+    next_sp = time.monotonic()
     period = 1.0 / args.setpoint_rate
     sent_sp = 0
     try:
         while True:
             now = time.monotonic()
-            if cpu0 is None and now - t_start >= warm_s:
+            if t_start is None and addr:
+                t_start = next_sp = now
+            if cpu0 is None and t_start is not None and now - t_start >= warm_s:
                 cpu0, t0, lpn, relay, other, sent_sp = _cpu_s(proc.pid), now, 0, 0, 0, 0
             if cpu0 is not None and now - t0 >= args.seconds:
                 break
@@ -98,8 +109,11 @@ def main() -> None:
     finally:
         proc.terminate()
         err = proc.communicate(timeout=20)[1]
+        for h in hogs:
+            h.kill()
+            h.wait()
     stats = [line for line in err.splitlines() if line.startswith("sim_autopilot t=")]
-    print(f"vehicles {n}, relay {args.relay_rate:g} Hz {'unbatched' if args.no_relay_batch else 'batched'}, "
+    print(f"load average before: {load0:.1f}; vehicles {n}, relay {args.relay_rate:g} Hz {'unbatched' if args.no_relay_batch else 'batched'}, "
           f"window {elapsed:.1f} s")
     print(f"emulator CPU: {100 * cpu / elapsed:.0f}% of one core")
     print(f"LOCAL_POSITION_NED received: {lpn / elapsed / n:.1f} Hz per vehicle (target 50)")
@@ -108,6 +122,12 @@ def main() -> None:
     if stats:
         print("emulator:", stats[-1])
     print(f"setpoints sent: {sent_sp / elapsed / n:.1f} Hz per vehicle; other messages {other / elapsed:.0f}/s")
+    if stats_file.exists():
+        rep = json.loads(stats_file.read_text())
+        print(f"emulator verdict: {'real time' if rep['real_time'] else 'NOT real time'} (lag max "
+              f"{rep['lag_max_s']:.3f} sim-s, beyond {rep['lag_bound_s']:g} s for {100 * rep['lag_over_bound_frac']:.1f} % "
+              f"of {rep['wall_s']:.1f} s; setpoints superseded {rep['setpoints_superseded']}, expired "
+              f"{rep['setpoints_expired']}){f' with {args.hogs} CPU hogs' if args.hogs else ''}")
 
 
 if __name__ == "__main__":
