@@ -36,6 +36,15 @@ from .autopilot import (
     rotate_yaw,
 )
 
+# MAV_MODE_FLAG bits, MAV_STATE and MAV_FRAME values used below
+CUSTOM, AUTO_F, GUIDED_F = (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, M.MAV_MODE_FLAG_AUTO_ENABLED,
+                            M.MAV_MODE_FLAG_GUIDED_ENABLED)
+STABILIZE_F, MANUAL_F, ARMED_F = (M.MAV_MODE_FLAG_STABILIZE_ENABLED, M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED,
+                                  M.MAV_MODE_FLAG_SAFETY_ARMED)
+BODY_FRAMES = (M.MAV_FRAME_BODY_NED, M.MAV_FRAME_BODY_OFFSET_NED)
+OFFSET_FRAMES = (M.MAV_FRAME_LOCAL_OFFSET_NED, *BODY_FRAMES)  # relative to the vehicle's position
+FRAMES = (M.MAV_FRAME_LOCAL_NED, *OFFSET_FRAMES)
+
 # ArduCopter's custom modes (Copter::Mode::Number), from pymavlink's mode map
 MODE_NAMES: dict[int, str] = dict(mavutil.mode_mapping_acm)
 _MODE = {name: number for number, name in MODE_NAMES.items()}
@@ -95,15 +104,15 @@ class ArduPilotAutopilot(Autopilot):
         self.sp_kind = "none"  # none | pos | vel | acc: what the last accepted target commands
 
     def heartbeat(self) -> tuple[int, int, int, int, int]:
-        base = 1 | 16 | 64  # CUSTOM | STABILIZE | MANUAL_INPUT
+        base = CUSTOM | STABILIZE_F | MANUAL_F
         landed = self._last_view is None or self._last_view.on_ground
         # GUIDED_ENABLED while the horizontal position controller runs: armed, airborne, in a position mode
         if self.armed and not landed and self.custom_mode in _POS_CONTROLLED:
-            base |= 8
+            base |= GUIDED_F
         if self.armed:
-            base |= 128
-        status = 5 if self.failsafe else (3 if landed else 4)  # CRITICAL / STANDBY / ACTIVE
-        return 2, self.mav_autopilot, base, self.custom_mode, status
+            base |= ARMED_F
+        status = M.MAV_STATE_CRITICAL if self.failsafe else (M.MAV_STATE_STANDBY if landed else M.MAV_STATE_ACTIVE)
+        return M.MAV_TYPE_QUADROTOR, self.mav_autopilot, base, self.custom_mode, status
 
     def mode_name(self) -> str:
         return MODE_NAMES.get(self.custom_mode, str(self.custom_mode))
@@ -136,12 +145,12 @@ class ArduPilotAutopilot(Autopilot):
 
     # _set_mode_common: without CUSTOM_MODE_ENABLED the command is invalid (DENIED); a refused mode FAILED
     def set_mode_command(self, base_mode: int, p2: float, p3: float, t_s: float, view: VehicleView) -> int:
-        if not base_mode & 1:
+        if not base_mode & CUSTOM:
             return DENIED
         return self._enter(int(p2), t_s, view) if 0 <= p2 < 2**32 else FAILED
 
     def set_mode_message(self, base_mode: int, custom_mode: int, t_s: float, view: VehicleView) -> int:
-        if not base_mode & 1:
+        if not base_mode & CUSTOM:
             return DENIED
         return self._enter(int(custom_mode), t_s, view)
 
@@ -208,7 +217,7 @@ class ArduPilotAutopilot(Autopilot):
         if not self.armed or view.on_ground:
             return "ignored: disarmed or landed"
         m = sp.type_mask
-        if sp.frame not in (1, 7, 8, 9):
+        if sp.frame not in FRAMES:
             return self._stop_and_hold(view, "unsupported frame (stopping)")
         pos_on, vel_on, acc_on = not (m & POS_BITS), not (m & VEL_BITS), not (m & ACC_BITS)
         if acc_on and m & FORCE_BIT:
@@ -219,10 +228,10 @@ class ArduPilotAutopilot(Autopilot):
         pos, vel, acc = (np.asarray(x, float) for x in (sp.pos, sp.vel, sp.acc))
         if vel_on and (not np.isfinite(vel).all() or np.abs(vel).max() > 1000.0):
             return self._stop_and_hold(view, "bad velocity (stopping)")
-        body = sp.frame in (8, 9)
+        body = sp.frame in BODY_FRAMES
         if body:
             pos, vel, acc = rotate_yaw(pos, view.yaw_rad), rotate_yaw(vel, view.yaw_rad), rotate_yaw(acc, view.yaw_rad)
-        if sp.frame in (7, 8, 9):
+        if sp.frame in OFFSET_FRAMES:
             pos = pos + view.pos_ned_m
         nan = np.full(3, np.nan)
         pos, vel, acc = (x if on else nan for x, on in ((pos, pos_on), (vel, vel_on), (acc, acc_on)))

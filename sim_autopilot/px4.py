@@ -49,6 +49,13 @@ SUB_MISSION, SUB_RTL, SUB_LAND = (mavutil.PX4_CUSTOM_SUB_MODE_AUTO_MISSION, mavu
                                   mavutil.PX4_CUSTOM_SUB_MODE_AUTO_LAND)
 
 
+# MAV_MODE_FLAG bits, MAV_STATE and MAV_FRAME values used below
+CUSTOM, AUTO_F, GUIDED_F = (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, M.MAV_MODE_FLAG_AUTO_ENABLED,
+                            M.MAV_MODE_FLAG_GUIDED_ENABLED)
+STABILIZE_F, MANUAL_F, ARMED_F = (M.MAV_MODE_FLAG_STABILIZE_ENABLED, M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED,
+                                  M.MAV_MODE_FLAG_SAFETY_ARMED)
+
+
 def pack_mode(main: int, sub: int = 0) -> int:
     """PX4 custom_mode of a main and sub mode (e.g. OFFBOARD: 0x00060000)."""
     return (main << 16) | (sub << 24)
@@ -113,19 +120,19 @@ class Px4Autopilot(Autopilot):
         # manual input -> MANUAL_INPUT, attitude control -> STABILIZE, auto -> AUTO|GUIDED|STABILIZE.
         # OFFBOARD sets only STABILIZE (17, armed 145), and only once a setpoint has arrived.
         main = (self.custom_mode >> 16) & 0xFF
-        base = 1  # CUSTOM_MODE_ENABLED
+        base = CUSTOM
         if main == MAIN_AUTO:
-            base |= 4 | 8 | 16
+            base |= AUTO_F | GUIDED_F | STABILIZE_F
         elif main == MAIN_OFFBOARD:
-            base |= 16 if self.last_sp_s > -math.inf else 0
+            base |= STABILIZE_F if self.last_sp_s > -math.inf else 0
         elif main == MAIN_ACRO:
-            base |= 64
+            base |= MANUAL_F
         else:  # MANUAL, STABILIZED, ALTCTL, POSCTL (multicopter: stabilised)
-            base |= 64 | 16
+            base |= MANUAL_F | STABILIZE_F
         if self.armed:
-            base |= 128
-        status = 4 if self.armed else 3  # ACTIVE / STANDBY
-        return 2, self.mav_autopilot, base, self.custom_mode, status
+            base |= ARMED_F
+        status = M.MAV_STATE_ACTIVE if self.armed else M.MAV_STATE_STANDBY
+        return M.MAV_TYPE_QUADROTOR, self.mav_autopilot, base, self.custom_mode, status
 
     def mode_name(self) -> str:
         return MODE_NAMES.get(self.custom_mode, f"0x{self.custom_mode:08x}")
@@ -183,7 +190,7 @@ class Px4Autopilot(Autopilot):
     def decode_mode(base_mode: int, main: int, sub: int) -> int | None:
         """Commander's DO_SET_MODE decoding: the packed custom mode, None for 'no change' (still ACCEPTED),
         or -1 for an unsupported AUTO sub mode (TEMPORARILY_REJECTED)."""
-        if base_mode & 1:  # CUSTOM_MODE_ENABLED
+        if base_mode & CUSTOM:
             if main == MAIN_AUTO:
                 if sub == 0:
                     return AUTO_MISSION
@@ -191,10 +198,11 @@ class Px4Autopilot(Autopilot):
             if main in (MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_ACRO, MAIN_OFFBOARD, MAIN_STABILIZED):
                 return pack_mode(main)  # POSCTL's sub modes other than SLOW are plain POSCTL
             return None  # an unknown main mode changes nothing and is ACCEPTED
-        if base_mode & 4:  # AUTO
+        if base_mode & AUTO_F:
             return AUTO_MISSION
-        if base_mode & 64:  # MANUAL_INPUT
-            return POSCTL if base_mode & 8 else pack_mode(MAIN_STABILIZED) if base_mode & 16 else pack_mode(MAIN_MANUAL)
+        if base_mode & MANUAL_F:
+            return (POSCTL if base_mode & GUIDED_F else pack_mode(MAIN_STABILIZED) if base_mode & STABILIZE_F
+                    else pack_mode(MAIN_MANUAL))
         return None
 
     def _set_mode(self, base_mode: int, main: int, sub: int, t_s: float, view: VehicleView) -> int:
@@ -325,7 +333,7 @@ class Px4Autopilot(Autopilot):
             self._hold_here(view)
 
     def setpoint(self, sp: Setpoint, t_s: float, view: VehicleView) -> str | None:
-        if sp.frame not in (1, 8):
+        if sp.frame not in (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_NED):
             return "unsupported frame"
         m = sp.type_mask
         use_p, use_v, use_a = used_axes(m, 1), used_axes(m, 8), used_axes(m, 64)
@@ -334,7 +342,7 @@ class Px4Autopilot(Autopilot):
         if use_a.any() and m & FORCE_BIT:
             return "force setpoints unsupported"
         pos, vel, acc = (np.where(u, np.asarray(x, float), np.nan) for u, x in ((use_p, sp.pos), (use_v, sp.vel), (use_a, sp.acc)))
-        if sp.frame == 8:  # BODY_NED: rotate vel/acc by heading; position is not used
+        if sp.frame == M.MAV_FRAME_BODY_NED:  # rotate vel/acc by heading; position is not used
             pos = np.full(3, np.nan)
             vel, acc = rotate_yaw(vel, view.yaw_rad), rotate_yaw(acc, view.yaw_rad)
         self.last_sp_s = t_s
