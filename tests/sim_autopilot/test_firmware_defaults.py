@@ -9,13 +9,17 @@ LPN, GPI = M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_GLOBAL_POSITION
 ACC_ONLY = 0x0C3F
 
 
-def _types(c, seconds):
+def _types(c, emu, sim_s):
+    """The message types our vehicle sent over ``sim_s`` simulated seconds (however slow the machine)."""
     import time
     seen = set()
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
+    end_t, deadline = emu.t_s + sim_s, time.monotonic() + 30
+    while emu.t_s < end_t and time.monotonic() < deadline:
         m = c.conn.recv_match(blocking=True, timeout=0.1)
         if m is not None and m.get_srcSystem() == c.sysid:
+            seen.add(m.get_type())
+    while (m := c.conn.recv_match(blocking=False)) is not None:  # what is queued counts too
+        if m.get_srcSystem() == c.sysid:
             seen.add(m.get_type())
     return seen
 
@@ -24,7 +28,7 @@ def test_ardupilot_streams_only_heartbeat_until_asked(make_emulator, clients):
     emu, base = make_emulator(n=2, flavor="ardupilot", streams="firmware", speedup=4.0)
     c = clients(base + 1)
     sim_wait(emu, 2.0)
-    assert _types(c, 1.0) <= {"HEARTBEAT"}
+    assert _types(c, emu, 1.0) <= {"HEARTBEAT"}
     # neighbour 2 is not relayed either: its own link streams no GLOBAL_POSITION_INT
     assert not any(m.get_srcSystem() == 2 for m in [c.conn.recv_match(blocking=True, timeout=0.3)] if m)
     assert c.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, LPN, 20000) == 0
