@@ -119,6 +119,13 @@ class Intake:
         router = self.emu.router
         last: dict[int, int] = {}
         out = []
+        bad: dict[int, bool] = {}  # checked only where two setpoints meet, each at most once
+
+        def is_bad(k: int, dest) -> bool:
+            if k not in bad:
+                bad[k] = setpoints.bad_value(dest, items[k][1])
+            return bad[k]
+
         for k, (v, m, peer, _extra, _rx) in enumerate(items):
             msgid = m.get_msgId()
             if msgid != SETPOINT_ID and msgid not in ORDERING_IDS:
@@ -130,9 +137,9 @@ class Intake:
                 prev = last.get(dest.i)
                 if prev is not None:
                     # bad input is never superseded nor supersedes: it is dropped and counted as such
-                    if setpoints.bad_value(dest, m):
+                    if is_bad(k, dest):
                         continue
-                    if not setpoints.bad_value(dest, items[prev][1]):
+                    if not is_bad(prev, dest):
                         out.append(prev)
                 last[dest.i] = k
             else:
