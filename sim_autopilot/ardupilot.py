@@ -13,7 +13,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as M
 
+from . import airframe
 from .autopilot import (
     ACC_BITS,
     ACCEPTED,
@@ -29,48 +32,87 @@ from .autopilot import (
     Setpoint,
     Target,
     VehicleView,
+    register,
     rotate_yaw,
 )
 
-STABILIZE, ALT_HOLD, AUTO, GUIDED, LOITER, RTL, LAND, POSHOLD, BRAKE = 0, 2, 3, 4, 5, 6, 9, 16, 17
-MODE_NAMES = {STABILIZE: "STABILIZE", 1: "ACRO", ALT_HOLD: "ALT_HOLD", AUTO: "AUTO", GUIDED: "GUIDED",
-              LOITER: "LOITER", RTL: "RTL", 7: "CIRCLE", LAND: "LAND", 11: "DRIFT", 13: "SPORT", 14: "FLIP",
-              15: "AUTOTUNE", POSHOLD: "POSHOLD", BRAKE: "BRAKE", 18: "THROW", 19: "AVOID_ADSB",
-              20: "GUIDED_NOGPS", 21: "SMART_RTL"}
+# MAV_MODE_FLAG bits, MAV_STATE and MAV_FRAME values used below
+CUSTOM, AUTO_F, GUIDED_F = (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, M.MAV_MODE_FLAG_AUTO_ENABLED,
+                            M.MAV_MODE_FLAG_GUIDED_ENABLED)
+STABILIZE_F, MANUAL_F, ARMED_F = (M.MAV_MODE_FLAG_STABILIZE_ENABLED, M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED,
+                                  M.MAV_MODE_FLAG_SAFETY_ARMED)
+BODY_FRAMES = (M.MAV_FRAME_BODY_NED, M.MAV_FRAME_BODY_OFFSET_NED)
+OFFSET_FRAMES = (M.MAV_FRAME_LOCAL_OFFSET_NED, *BODY_FRAMES)  # relative to the vehicle's position
+FRAMES = (M.MAV_FRAME_LOCAL_NED, *OFFSET_FRAMES)
+
+# ArduCopter's custom modes (Copter::Mode::Number), from pymavlink's mode map
+MODE_NAMES: dict[int, str] = dict(mavutil.mode_mapping_acm)
+_MODE = {name: number for number, name in MODE_NAMES.items()}
+STABILIZE, ACRO, ALT_HOLD, AUTO, GUIDED = (_MODE[k] for k in ("STABILIZE", "ACRO", "ALT_HOLD", "AUTO", "GUIDED"))
+LOITER, RTL, LAND, SPORT, POSHOLD, BRAKE = (_MODE[k] for k in ("LOITER", "RTL", "LAND", "SPORT", "POSHOLD", "BRAKE"))
 _HOLDING = {STABILIZE, ALT_HOLD, LOITER, POSHOLD, BRAKE}  # no pilot input here: these hover in place
 _TAKEOFF_MODES = {GUIDED, LOITER, ALT_HOLD, POSHOLD}
 _TAKEOFF_NEEDS_NAV_OK = {ALT_HOLD, POSHOLD}  # has_user_takeoff(must_navigate): only with param3 != 0
 _POS_CONTROLLED = {GUIDED, AUTO, RTL, LAND, LOITER, POSHOLD, BRAKE}
-_ARMABLE = {STABILIZE, ALT_HOLD, GUIDED, LOITER, POSHOLD, BRAKE, 1, 13}
+_ARMABLE = {STABILIZE, ALT_HOLD, GUIDED, LOITER, POSHOLD, BRAKE, ACRO, SPORT}
+# the ArduCopter data streams of REQUEST_DATA_STREAM (MAV_DATA_STREAM) and what each carries here
+DATA_STREAMS = {M.MAV_DATA_STREAM_EXTENDED_STATUS: (M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_GPS_RAW_INT),
+                M.MAV_DATA_STREAM_POSITION: (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED),
+                M.MAV_DATA_STREAM_EXTRA1: (M.MAVLINK_MSG_ID_ATTITUDE,),
+                M.MAV_DATA_STREAM_EXTRA3: (M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,)}
 
 
+@register
 class ArduPilotAutopilot(Autopilot):
     flavor = "ardupilot"
     reject = FAILED
-    mav_autopilot = 3  # MAV_AUTOPILOT_ARDUPILOTMEGA
+    mav_autopilot = M.MAV_AUTOPILOT_ARDUPILOTMEGA
+    airframe = airframe.ARDUCOPTER
+    set_mode_ack_command = M.MAVLINK_MSG_ID_SET_MODE  # a SET_MODE message is ACKed with "command" 11
+    broadcast_commands = None  # executes broadcast commands; ignores others' silently
+    ack_misaddressed = False
+    unknown_message_result = FAILED
+    unknown_interval_result = FAILED  # and MESSAGE_INTERVAL 0
+    has_protocol_version = False  # no PROTOCOL_VERSION: 519 is UNSUPPORTED
+    data_streams = DATA_STREAMS
+    checks_setpoint_velocity = True  # a NaN or huge velocity stops and holds (mode_guided.init(true))
+    param_encoding = M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+    software_version = (4 << 24) | (5 << 16) | 255  # 4.5 release
+    home_position_local = False
+
+    @classmethod
+    def stock_params(cls, sysid: int, failsafe_action: str) -> dict[str, float]:
+        # stock ArduCopter 4.7 values (the emulator's airframe response uses ANGLE_MAX, PSC_JERK_*, ATC_INPUT_TC
+        # as the defaults of sim_autopilot/airframe.py; WPNAV_* are reported for clients such as the node)
+        return {"SYSID_THISMAV": float(sysid), "GUID_TIMEOUT": 3.0, "DISARM_DELAY": 10.0,
+                "WPNAV_SPEED_UP": 250.0, "LAND_SPEED": 50.0, "RTL_ALT": 1500.0,
+                "WPNAV_SPEED": 1000.0, "WPNAV_ACCEL": 250.0, "ANGLE_MAX": 3000.0,
+                "PSC_JERK_XY": 5.0, "PSC_JERK_Z": 5.0, "ATC_INPUT_TC": 0.15, "FS_GCS_ENABLE": 0.0}
+
+    def firmware_stream_hz(self, msgid: int) -> float | None:
+        """Copter's MAVn_* / SRn_* stream rates all default to 0 (GCS_MAVLink_Parameters.cpp): nothing but
+        the HEARTBEAT until a ground station or companion asks."""
+        return 1.0 if msgid == M.MAVLINK_MSG_ID_HEARTBEAT else 0.0
+
+    def offboard_timeout_s(self) -> float:
+        return self.params["GUID_TIMEOUT"]
 
     def __init__(self, sysid: int, **kw) -> None:
         super().__init__(sysid, **kw)
         self.custom_mode = STABILIZE
-        # stock ArduCopter 4.7 values (the emulator's airframe response uses ANGLE_MAX, PSC_JERK_*, ATC_INPUT_TC
-        # as the defaults of sim_autopilot/airframe.py; WPNAV_* are reported for clients such as the node)
-        self.params = {"SYSID_THISMAV": float(sysid), "GUID_TIMEOUT": 3.0, "DISARM_DELAY": 10.0,
-                       "WPNAV_SPEED_UP": 250.0, "LAND_SPEED": 50.0, "RTL_ALT": 1500.0,
-                       "WPNAV_SPEED": 1000.0, "WPNAV_ACCEL": 250.0, "ANGLE_MAX": 3000.0,
-                       "PSC_JERK_XY": 5.0, "PSC_JERK_Z": 5.0, "ATC_INPUT_TC": 0.15, "FS_GCS_ENABLE": 0.0}
         self.last_sp_s = -math.inf
         self.sp_kind = "none"  # none | pos | vel | acc: what the last accepted target commands
 
     def heartbeat(self) -> tuple[int, int, int, int, int]:
-        base = 1 | 16 | 64  # CUSTOM | STABILIZE | MANUAL_INPUT
+        base = CUSTOM | STABILIZE_F | MANUAL_F
         landed = self._last_view is None or self._last_view.on_ground
         # GUIDED_ENABLED while the horizontal position controller runs: armed, airborne, in a position mode
         if self.armed and not landed and self.custom_mode in _POS_CONTROLLED:
-            base |= 8
+            base |= GUIDED_F
         if self.armed:
-            base |= 128
-        status = 5 if self.failsafe else (3 if landed else 4)  # CRITICAL / STANDBY / ACTIVE
-        return 2, self.mav_autopilot, base, self.custom_mode, status
+            base |= ARMED_F
+        status = M.MAV_STATE_CRITICAL if self.failsafe else (M.MAV_STATE_STANDBY if landed else M.MAV_STATE_ACTIVE)
+        return M.MAV_TYPE_QUADROTOR, self.mav_autopilot, base, self.custom_mode, status
 
     def mode_name(self) -> str:
         return MODE_NAMES.get(self.custom_mode, str(self.custom_mode))
@@ -103,12 +145,12 @@ class ArduPilotAutopilot(Autopilot):
 
     # _set_mode_common: without CUSTOM_MODE_ENABLED the command is invalid (DENIED); a refused mode FAILED
     def set_mode_command(self, base_mode: int, p2: float, p3: float, t_s: float, view: VehicleView) -> int:
-        if not base_mode & 1:
+        if not base_mode & CUSTOM:
             return DENIED
         return self._enter(int(p2), t_s, view) if 0 <= p2 < 2**32 else FAILED
 
     def set_mode_message(self, base_mode: int, custom_mode: int, t_s: float, view: VehicleView) -> int:
-        if not base_mode & 1:
+        if not base_mode & CUSTOM:
             return DENIED
         return self._enter(int(custom_mode), t_s, view)
 
@@ -175,7 +217,7 @@ class ArduPilotAutopilot(Autopilot):
         if not self.armed or view.on_ground:
             return "ignored: disarmed or landed"
         m = sp.type_mask
-        if sp.frame not in (1, 7, 8, 9):
+        if sp.frame not in FRAMES:
             return self._stop_and_hold(view, "unsupported frame (stopping)")
         pos_on, vel_on, acc_on = not (m & POS_BITS), not (m & VEL_BITS), not (m & ACC_BITS)
         if acc_on and m & FORCE_BIT:
@@ -186,10 +228,10 @@ class ArduPilotAutopilot(Autopilot):
         pos, vel, acc = (np.asarray(x, float) for x in (sp.pos, sp.vel, sp.acc))
         if vel_on and (not np.isfinite(vel).all() or np.abs(vel).max() > 1000.0):
             return self._stop_and_hold(view, "bad velocity (stopping)")
-        body = sp.frame in (8, 9)
+        body = sp.frame in BODY_FRAMES
         if body:
             pos, vel, acc = rotate_yaw(pos, view.yaw_rad), rotate_yaw(vel, view.yaw_rad), rotate_yaw(acc, view.yaw_rad)
-        if sp.frame in (7, 8, 9):
+        if sp.frame in OFFSET_FRAMES:
             pos = pos + view.pos_ned_m
         nan = np.full(3, np.nan)
         pos, vel, acc = (x if on else nan for x, on in ((pos, pos_on), (vel, vel_on), (acc, acc_on)))

@@ -13,7 +13,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as M
 
+from . import airframe
 from .autopilot import (
     ACC_BITS,
     ACCEPTED,
@@ -29,12 +32,28 @@ from .autopilot import (
     Setpoint,
     Target,
     VehicleView,
+    register,
     rotate_yaw,
     used_axes,
 )
 
-MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD, MAIN_STABILIZED = 1, 2, 3, 4, 5, 6, 7
-SUB_READY, SUB_TAKEOFF, SUB_LOITER, SUB_MISSION, SUB_RTL, SUB_LAND = 1, 2, 3, 4, 5, 6
+# px4_custom_mode.h, as pymavlink has it
+MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL = (mavutil.PX4_CUSTOM_MAIN_MODE_MANUAL, mavutil.PX4_CUSTOM_MAIN_MODE_ALTCTL,
+                                         mavutil.PX4_CUSTOM_MAIN_MODE_POSCTL)
+MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD = (mavutil.PX4_CUSTOM_MAIN_MODE_AUTO, mavutil.PX4_CUSTOM_MAIN_MODE_ACRO,
+                                       mavutil.PX4_CUSTOM_MAIN_MODE_OFFBOARD)
+MAIN_STABILIZED = mavutil.PX4_CUSTOM_MAIN_MODE_STABILIZED
+SUB_READY, SUB_TAKEOFF, SUB_LOITER = (mavutil.PX4_CUSTOM_SUB_MODE_AUTO_READY, mavutil.PX4_CUSTOM_SUB_MODE_AUTO_TAKEOFF,
+                                      mavutil.PX4_CUSTOM_SUB_MODE_AUTO_LOITER)
+SUB_MISSION, SUB_RTL, SUB_LAND = (mavutil.PX4_CUSTOM_SUB_MODE_AUTO_MISSION, mavutil.PX4_CUSTOM_SUB_MODE_AUTO_RTL,
+                                  mavutil.PX4_CUSTOM_SUB_MODE_AUTO_LAND)
+
+
+# MAV_MODE_FLAG bits, MAV_STATE and MAV_FRAME values used below
+CUSTOM, AUTO_F, GUIDED_F = (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, M.MAV_MODE_FLAG_AUTO_ENABLED,
+                            M.MAV_MODE_FLAG_GUIDED_ENABLED)
+STABILIZE_F, MANUAL_F, ARMED_F = (M.MAV_MODE_FLAG_STABILIZE_ENABLED, M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED,
+                                  M.MAV_MODE_FLAG_SAFETY_ARMED)
 
 
 def pack_mode(main: int, sub: int = 0) -> int:
@@ -57,19 +76,41 @@ MODE_NAMES = {POSCTL: "POSCTL", ALTCTL: "ALTCTL", OFFBOARD: "OFFBOARD", AUTO_TAK
 _NEEDS_RC = {pack_mode(MAIN_MANUAL), pack_mode(MAIN_STABILIZED), pack_mode(MAIN_ACRO)}
 
 
+@register
 class Px4Autopilot(Autopilot):
     flavor = "px4"
+    default = True
     reject = TEMPORARILY_REJECTED
-    mav_autopilot = 12  # MAV_AUTOPILOT_PX4
+    mav_autopilot = M.MAV_AUTOPILOT_PX4
+    airframe = airframe.PX4
+    set_mode_ack_command = M.MAV_CMD_DO_SET_MODE  # commander turns SET_MODE into a DO_SET_MODE command
+    # evaluate_target_ok: only these may be broadcast; any other misaddressed command is answered FAILED
+    broadcast_commands = frozenset({M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, M.MAV_CMD_REQUEST_PROTOCOL_VERSION})
+    ack_misaddressed = True
+    unknown_message_result = M.MAV_RESULT_DENIED
+    unknown_interval_result = ACCEPTED  # and MESSAGE_INTERVAL 0 (not available)
+    has_protocol_version = True
+    param_encoding = M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+    software_version = (1 << 24) | (15 << 16) | (0 << 8) | 255  # 1.15.0 release
+
+    @classmethod
+    def stock_params(cls, sysid: int, failsafe_action: str) -> dict[str, float]:
+        # stock PX4 1.15 values (reported; airframe.py has the response)
+        return {"MAV_SYS_ID": float(sysid), "COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 4.0 if failsafe_action == "land" else 0.0,
+                "COM_DISARM_PRFLT": 10.0, "COM_DISARM_LAND": 2.0, "MIS_TAKEOFF_ALT": 2.5,
+                "MPC_TKO_SPEED": 1.5, "MPC_LAND_SPEED": 0.7, "RTL_RETURN_ALT": 30.0,
+                "MPC_XY_VEL_MAX": 12.0, "MPC_ACC_HOR_MAX": 3.0, "MPC_TILTMAX_AIR": 45.0, "MPC_JERK_MAX": 8.0}
+
+    def interval_refused(self, msgid: int, response_target: float) -> bool:
+        """PX4 refuses to change HEARTBEAT and any response target (param7) other than 0."""
+        return msgid == M.MAVLINK_MSG_ID_HEARTBEAT or (math.isfinite(response_target) and round(response_target) != 0)
+
+    def offboard_timeout_s(self) -> float:
+        return self.params["COM_OF_LOSS_T"]
 
     def __init__(self, sysid: int, **kw) -> None:
         super().__init__(sysid, **kw)
         self.custom_mode = AUTO_LOITER
-        self.params = {"MAV_SYS_ID": float(sysid), "COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 4.0 if self.failsafe_action == "land" else 0.0,
-                       "COM_DISARM_PRFLT": 10.0, "COM_DISARM_LAND": 2.0, "MIS_TAKEOFF_ALT": 2.5,
-                       "MPC_TKO_SPEED": 1.5, "MPC_LAND_SPEED": 0.7, "RTL_RETURN_ALT": 30.0,
-                       "MPC_XY_VEL_MAX": 12.0, "MPC_ACC_HOR_MAX": 3.0, "MPC_TILTMAX_AIR": 45.0,
-                       "MPC_JERK_MAX": 8.0}  # stock PX4 1.15 values (reported; airframe.py has the response)
         self.last_sp_s = -math.inf
         self.sp_target = Target()
 
@@ -79,19 +120,19 @@ class Px4Autopilot(Autopilot):
         # manual input -> MANUAL_INPUT, attitude control -> STABILIZE, auto -> AUTO|GUIDED|STABILIZE.
         # OFFBOARD sets only STABILIZE (17, armed 145), and only once a setpoint has arrived.
         main = (self.custom_mode >> 16) & 0xFF
-        base = 1  # CUSTOM_MODE_ENABLED
+        base = CUSTOM
         if main == MAIN_AUTO:
-            base |= 4 | 8 | 16
+            base |= AUTO_F | GUIDED_F | STABILIZE_F
         elif main == MAIN_OFFBOARD:
-            base |= 16 if self.last_sp_s > -math.inf else 0
+            base |= STABILIZE_F if self.last_sp_s > -math.inf else 0
         elif main == MAIN_ACRO:
-            base |= 64
+            base |= MANUAL_F
         else:  # MANUAL, STABILIZED, ALTCTL, POSCTL (multicopter: stabilised)
-            base |= 64 | 16
+            base |= MANUAL_F | STABILIZE_F
         if self.armed:
-            base |= 128
-        status = 4 if self.armed else 3  # ACTIVE / STANDBY
-        return 2, self.mav_autopilot, base, self.custom_mode, status
+            base |= ARMED_F
+        status = M.MAV_STATE_ACTIVE if self.armed else M.MAV_STATE_STANDBY
+        return M.MAV_TYPE_QUADROTOR, self.mav_autopilot, base, self.custom_mode, status
 
     def mode_name(self) -> str:
         return MODE_NAMES.get(self.custom_mode, f"0x{self.custom_mode:08x}")
@@ -149,7 +190,7 @@ class Px4Autopilot(Autopilot):
     def decode_mode(base_mode: int, main: int, sub: int) -> int | None:
         """Commander's DO_SET_MODE decoding: the packed custom mode, None for 'no change' (still ACCEPTED),
         or -1 for an unsupported AUTO sub mode (TEMPORARILY_REJECTED)."""
-        if base_mode & 1:  # CUSTOM_MODE_ENABLED
+        if base_mode & CUSTOM:
             if main == MAIN_AUTO:
                 if sub == 0:
                     return AUTO_MISSION
@@ -157,10 +198,11 @@ class Px4Autopilot(Autopilot):
             if main in (MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_ACRO, MAIN_OFFBOARD, MAIN_STABILIZED):
                 return pack_mode(main)  # POSCTL's sub modes other than SLOW are plain POSCTL
             return None  # an unknown main mode changes nothing and is ACCEPTED
-        if base_mode & 4:  # AUTO
+        if base_mode & AUTO_F:
             return AUTO_MISSION
-        if base_mode & 64:  # MANUAL_INPUT
-            return POSCTL if base_mode & 8 else pack_mode(MAIN_STABILIZED) if base_mode & 16 else pack_mode(MAIN_MANUAL)
+        if base_mode & MANUAL_F:
+            return (POSCTL if base_mode & GUIDED_F else pack_mode(MAIN_STABILIZED) if base_mode & STABILIZE_F
+                    else pack_mode(MAIN_MANUAL))
         return None
 
     def _set_mode(self, base_mode: int, main: int, sub: int, t_s: float, view: VehicleView) -> int:
@@ -291,7 +333,7 @@ class Px4Autopilot(Autopilot):
             self._hold_here(view)
 
     def setpoint(self, sp: Setpoint, t_s: float, view: VehicleView) -> str | None:
-        if sp.frame not in (1, 8):
+        if sp.frame not in (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_NED):
             return "unsupported frame"
         m = sp.type_mask
         use_p, use_v, use_a = used_axes(m, 1), used_axes(m, 8), used_axes(m, 64)
@@ -300,7 +342,7 @@ class Px4Autopilot(Autopilot):
         if use_a.any() and m & FORCE_BIT:
             return "force setpoints unsupported"
         pos, vel, acc = (np.where(u, np.asarray(x, float), np.nan) for u, x in ((use_p, sp.pos), (use_v, sp.vel), (use_a, sp.acc)))
-        if sp.frame == 8:  # BODY_NED: rotate vel/acc by heading; position is not used
+        if sp.frame == M.MAV_FRAME_BODY_NED:  # rotate vel/acc by heading; position is not used
             pos = np.full(3, np.nan)
             vel, acc = rotate_yaw(vel, view.yaw_rad), rotate_yaw(acc, view.yaw_rad)
         self.last_sp_s = t_s
