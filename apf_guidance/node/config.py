@@ -48,6 +48,12 @@ class GuidanceSection(BaseModel):
     velocity_response_s: NonNegative = 0.5    # time the autopilot takes to follow a velocity target (geofence rule)
     velocity_barrier: bool = True             # velocity targets: stopping-distance barrier for neighbours and
                                               # obstacles, right-hand rule (apf_guidance/velocity_barrier.py)
+                                              # (method: paper; method: safe runs the safety layer instead)
+    tracking_margin_m: NonNegative = 0.5      # method: safe with velocity targets: added to the safety layer's
+                                              # pair distance and margins, for the autopilot's lag behind the
+                                              # reference velocity it tracks (apf_guidance/velocity_reference.py)
+    reference_slack_mps: Positive = 0.5       # method: safe: the reference velocity stays this close to the
+                                              # vehicle's measured velocity
     read_autopilot_limits: bool = True        # read the tilt/accel/speed/timeout parameters and fly inside them
     max_stop_distance_m: Positive = 10.0      # refuse to fly if the vehicle could travel further after the node dies
     log_every: Annotated[int, Field(ge=1)] = 5  # state log: every k-th tick (5: 10 Hz at T = 0.02 s)

@@ -40,7 +40,7 @@ from .mission import Mission
 from .node_log import NodeLog
 from .protocol import MAV_CMD_USER_1, formation_crc
 from .stats import TickStats
-from .tick import NeighbourView, TickBatcher, TickResult, TickSetup, barrier_params
+from .tick import NeighbourView, TickBatcher, TickResult, tick_setup
 from .vehicle import VehicleManager, decode_heartbeat
 from .world import OwnPicture, OwnState, SwarmFrame, SwarmRole, Traffic
 
@@ -95,7 +95,7 @@ class GuidanceNode:
         self.limits_known = not cfg.read_autopilot_limits   # no setpoint before the flight limits are set
         self.barrier_cuts = 0            # ticks whose velocity target the stopping-distance barrier cut
         self.extrapolate = cfg.extrapolate
-        self.setup = self._tick_setup()
+        self.setup = tick_setup(self.params, self.scenario, self.cfg, self.limits)
         self._handlers: dict[type, Callable[[Any, float, Any], None]] = {
             pr.OwnPosition: self._on_own_position, pr.NeighbourPosition: self._on_neighbour,
             pr.ThreatReport: self._on_threat, pr.AutopilotHeartbeat: self._on_heartbeat,
@@ -103,6 +103,8 @@ class GuidanceNode:
             pr.FormationCommand: self._on_formation, pr.ParamValue: self._on_param,
             pr.Dropped: lambda ev, wall, addr: self.count_drop(ev.reason)}
         self._pending: tuple[OwnState, float, float] | None = None   # newest unticked state, arrival wall, delay
+        self._ref_vel: np.ndarray | None = None   # method: safe: the velocity target last sent ...
+        self._ref_t = 0.0                          # ... and its autopilot time
         self._refusing = False           # an episode of too-old own state is under way (logged once)
         self._max_delay_s = MAX_STATE_DELAY_T * self.params.dt_s
         self._was_fresh = False
@@ -119,13 +121,6 @@ class GuidanceNode:
         # a fraction of a period: the phases differ by sysid, so the nodes of one process spread their work
         self._log_count = self.sysid % cfg.log_every
         self._phase = (self.sysid % 50) / 50.0
-
-    def _tick_setup(self) -> TickSetup:
-        p, cfg = self.params, self.cfg
-        acc = p.a_max_mps2 if self.limits is None else min(p.a_max_mps2, self.limits.track_acc_mps2)
-        return TickSetup(p, self.scenario.obstacles, self.scenario.geofence, cfg.geofence_margin_m, cfg.setpoint,
-                         cfg.velocity_barrier, barrier_params(acc, cfg.velocity_response_s, p.body_size_m,
-                                                              p.v_max_mps), cfg.velocity_response_s)
 
     # ------------------------------------------------------------------------------------- reporting
     def now_s(self) -> float | None:
@@ -279,12 +274,24 @@ class GuidanceNode:
         self.stats.latency_s.append(self.wall() - wall_rx)
         return True
 
+    def reference(self, st: OwnState) -> tuple[np.ndarray, float]:
+        """method: safe: the velocity target last sent and the autopilot seconds since (NaN: none, so the
+        reference starts from the vehicle's own velocity)."""
+        if self._ref_vel is None:
+            return np.full(3, np.nan), 0.0
+        return self._ref_vel, st.t_s - self._ref_t
+
     def after_tick(self, st: OwnState, goal: np.ndarray, res: TickResult, row: int, sent: bool,
                    compute_s: float) -> None:
         """Bookkeeping after the setpoint left: stream continuity, statistics, the (decimated) state log."""
         now = st.t_s
         if res.barrier_cut[row]:
             self.barrier_cuts += 1
+        if res.safety_infeasible is not None and res.safety_infeasible[row]:
+            self.stats.safety_infeasible += 1
+        # the reference of method: safe lives only while the stream does
+        vt = res.vel_target_ned_mps
+        self._ref_vel, self._ref_t = (vt[row].copy(), now) if (sent and vt is not None) else (None, now)
         if sent:
             self.stats.setpoints += 1
             last = self._last_sp_t
@@ -385,7 +392,7 @@ class GuidanceNode:
         self.limits = fl.limits
         if (fl.a_max_mps2, fl.v_max_mps) != (p.a_max_mps2, p.v_max_mps):
             self.params = p.with_(a_max_mps2=fl.a_max_mps2, v_max_mps=fl.v_max_mps)
-        self.setup = self._tick_setup()
+        self.setup = tick_setup(self.params, self.scenario, self.cfg, self.limits)
         log.warning("sysid %d: %s", self.sysid, fl.text)
         self.report("limits", fl.text)
         self.limits_known = True

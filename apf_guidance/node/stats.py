@@ -32,7 +32,8 @@ class Samples:
 class TickStats:
     """Loop timing (wall seconds) and counters. ``superseded``: own LOCAL_POSITION_NED replaced by a newer
     one before the node ticked (not answered); ``stale_refused``: ticks refused because the newest own state
-    was older than the bound (no setpoint)."""
+    was older than the bound (no setpoint); ``safety_infeasible``: method: safe ticks where no acceleration met
+    every barrier (the layer braked away at a_max)."""
 
     def __init__(self, keep: int = 4096) -> None:
         self.latency_s = Samples(keep)
@@ -41,11 +42,13 @@ class TickStats:
         self.setpoints = 0
         self.superseded = 0
         self.stale_refused = 0
+        self.safety_infeasible = 0
         self.max_gap_s = 0.0     # largest autopilot-time gap between successive setpoints
 
     def summary(self) -> dict[str, float]:
         out: dict[str, float] = {"ticks": self.ticks, "setpoints": self.setpoints, "max_gap_s": self.max_gap_s,
-                                 "superseded": self.superseded, "stale_refused": self.stale_refused}
+                                 "superseded": self.superseded, "stale_refused": self.stale_refused,
+                                 "safety_infeasible": self.safety_infeasible}
         for name, d in (("latency", self.latency_s), ("compute", self.compute_s)):
             if len(d):
                 a = d.values()
@@ -58,5 +61,5 @@ class TickStats:
         """One parseable line: ``node N stats key=value ...`` (integers, microseconds)."""
         s = self.summary()
         keys = ("ticks", "setpoints", "superseded", "stale_refused", "latency_p50_us", "latency_p99_us",
-                "compute_p50_us", "compute_p99_us")
+                "compute_p50_us", "compute_p99_us", "safety_infeasible")
         return f"node {sysid} stats " + " ".join(f"{k}={round(s[k])}" for k in keys if k in s)

@@ -12,6 +12,7 @@ sends only its own setpoint from its own newest telemetry; a node without new te
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import logging
 import time
 from dataclasses import dataclass
@@ -19,11 +20,14 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from .. import method as methods
 from ..field import FieldOutput
 from ..obstacles import ObstacleSet
 from ..params import ApfParams
+from ..safety import SafetyParams
 from ..scenario import Geofence
 from ..velocity_barrier import BarrierParams, limit_velocities
+from ..velocity_reference import reference_velocity
 from . import controller
 from .world import OwnState, SwarmSnapshot, Traffic
 
@@ -50,6 +54,12 @@ class TickSetup:
     velocity_barrier: bool
     barrier: BarrierParams
     velocity_response_s: float
+    safety: SafetyParams | None = None   # method: safe: the barrier layer's margins (None: paper)
+    reference_slack_mps: float = 0.5     # method: safe with velocity targets: the reference's anchor
+
+    @property
+    def safe(self) -> bool:
+        return self.safety is not None
 
 
 @dataclass(frozen=True)
@@ -63,11 +73,20 @@ class TickResult:
     geofence_active: np.ndarray
     vel_target_ned_mps: np.ndarray | None
     barrier_cut: np.ndarray
+    safety_infeasible: np.ndarray | None = None   # method: safe: no acceleration met every barrier (braked)
 
 
 def compute(sysids: np.ndarray, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray, goal_ned_m: np.ndarray,
-            setup: TickSetup, snap: SwarmSnapshot) -> TickResult:
-    """The tick of B vehicles (rows) at one instant; ValueError on non-finite inputs (from the field)."""
+            setup: TickSetup, snap: SwarmSnapshot, ref_vel_ned_mps: np.ndarray | None = None,
+            ref_dt_s: np.ndarray | None = None) -> TickResult:
+    """The tick of B vehicles (rows) at one instant; ValueError on non-finite inputs (from the field).
+
+    ``method: safe`` (``setup.safety``) runs the APF + barrier layer (``method.command``) on the neighbours'
+    and threats' positions *and velocities* from MAVLink; with velocity targets its acceleration is
+    integrated into each row's reference velocity (``ref_vel_ned_mps`` (B,3), NaN rows: none yet, and
+    ``ref_dt_s`` (B,) since it was sent; ``velocity_reference``), which is then the state the layer keeps safe."""
+    if setup.safe:
+        return _compute_safe(sysids, pos_ned_m, vel_ned_mps, goal_ned_m, setup, snap, ref_vel_ned_mps, ref_dt_s)
     p = setup.params
     out, acc, clipped = controller.tick_rows(pos_ned_m, vel_ned_mps, goal_ned_m, p, setup.obstacles, snap.threats,
                                              snap.neighbour_pos_ned_m, setup.fence, setup.geofence_margin_m,
@@ -82,6 +101,48 @@ def compute(sysids: np.ndarray, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray, 
     vel = controller.velocity_targets(pos_ned_m, v, p.v_max_mps, setup.fence, setup.geofence_margin_m, p.dt_s,
                                       p.a_max_mps2, setup.velocity_response_s)
     return TickResult(out, acc, clipped, vel, np.asarray(cuts, dtype=bool))
+
+
+def _compute_safe(sysids, pos, vel_meas, goal, setup: TickSetup, snap: SwarmSnapshot, ref_vel, ref_dt) -> TickResult:
+    p = setup.params
+    n = len(pos)
+    ref = np.full((n, 3), np.nan) if ref_vel is None else np.asarray(ref_vel, dtype=float).reshape(n, 3)
+    dt = np.zeros(n) if ref_dt is None else np.clip(np.asarray(ref_dt, dtype=float).reshape(n), 0.0, 3.0 * p.dt_s)
+    velocity = setup.setpoint != "accel"
+    # the state the layer keeps safe: the reference the autopilot tracks (velocity targets), else the vehicle
+    state = np.where(np.isfinite(ref).all(axis=1)[:, None], ref, vel_meas) if velocity else vel_meas
+    cmd = methods.command(p.method, pos, state, goal, p, setup.obstacles, snap.threats, snap.threat_vel_ned_mps,
+                          setup.fence, setup.safety, others_m=snap.neighbour_pos_ned_m,
+                          others_vel_mps=snap.neighbour_vel_ned_mps, self_ids=sysids, others_ids=snap.neighbour_ids)
+    acc = cmd.accel_mps2
+    cut = np.zeros(n, dtype=bool) if cmd.safety is None else np.asarray(cmd.safety.modified, dtype=bool)
+    infeasible = None if cmd.safety is None else np.asarray(cmd.safety.infeasible, dtype=bool)
+    fence = np.zeros(n, dtype=bool)
+    if not velocity:
+        return TickResult(cmd.field, acc, fence, None, cut, infeasible)
+    # each row integrates over its own time since its previous reference
+    v = reference_velocity(ref, vel_meas, acc, dt, p.v_max_mps, setup.reference_slack_mps)
+    vel = controller.velocity_targets(pos, v, p.v_max_mps, setup.fence, setup.geofence_margin_m, p.dt_s,
+                                      p.a_max_mps2, setup.velocity_response_s)
+    return TickResult(cmd.field, acc, fence, vel, cut, infeasible)
+
+
+def tick_setup(params: ApfParams, scenario: Any, cfg: Any, limits: Any = None) -> TickSetup:
+    """A node's TickSetup from its (limited) params, the scenario, its ``guidance:`` section and the
+    autopilot's limits (None: not read). ``method: safe`` gets the scenario's safety margins widened by
+    ``guidance.tracking_margin_m`` where the autopilot follows velocity targets (it lags the reference)."""
+    acc = params.a_max_mps2 if limits is None else min(params.a_max_mps2, limits.track_acc_mps2)
+    safety = None
+    if methods.METHODS[params.method].safety_layer:
+        safety, m = scenario.safety, cfg.tracking_margin_m
+        if cfg.setpoint != "accel" and m > 0:
+            safety = dataclasses.replace(safety, pair_distance_m=safety.pair_distance_m + m,
+                                         obstacle_margin_m=safety.obstacle_margin_m + m,
+                                         threat_margin_m=safety.threat_margin_m + m)
+    return TickSetup(params, scenario.obstacles, scenario.geofence, cfg.geofence_margin_m, cfg.setpoint,
+                     cfg.velocity_barrier, barrier_params(acc, cfg.velocity_response_s, params.body_size_m,
+                                                          params.v_max_mps),
+                     cfg.velocity_response_s, safety=safety, reference_slack_mps=cfg.reference_slack_mps)
 
 
 class NeighbourView:
@@ -138,6 +199,7 @@ class Tickable(Protocol):
     def after_tick(self, st: OwnState, goal: np.ndarray, res: TickResult, row: int, sent: bool,
                    compute_s: float) -> None: ...
     def count_drop(self, why: str) -> None: ...
+    def reference(self, st: OwnState) -> tuple[np.ndarray, float]: ...  # method: safe: (last target, s since)
 
 
 class TickBatcher:
@@ -210,8 +272,13 @@ class TickBatcher:
             pos = np.array([group[i][1].pos_ned_m for i in rows], dtype=float)
             vel = np.array([group[i][1].vel_ned_mps for i in rows], dtype=float)
             goal = np.array([goals[i] for i in rows], dtype=float)
+        ref = dt = None
+        if setup.safe:
+            refs = [group[i][0].reference(group[i][1]) for i in rows]
+            ref = np.array([r for r, _ in refs], dtype=float).reshape(-1, 3)
+            dt = np.array([d for _, d in refs], dtype=float)
         try:
-            return compute(ids, pos, vel, goal, setup, snap)
+            return compute(ids, pos, vel, goal, setup, snap, ref, dt)
         except ValueError:
             return None
 

@@ -23,5 +23,6 @@ def test_summary_and_line():
     assert (s["superseded"], s["stale_refused"]) == (19, 2)
     line = st.line(3)
     assert line.startswith("node 3 stats ticks=100 setpoints=98 superseded=19 stale_refused=2 latency_p50_us=")
+    assert line.endswith(" safety_infeasible=0")
     fields = dict(kv.split("=") for kv in line.split()[3:])
     assert int(fields["compute_p99_us"]) == 100

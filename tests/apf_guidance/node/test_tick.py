@@ -60,3 +60,69 @@ def test_neighbour_view_maps_sysids_and_aligns():
     assert 4 in v and 5 not in v and v[7][0] == 2 and v.get(5) is None
     al = v.aligned((7, 5, 4))
     assert al[0, 0] == 2 and np.isnan(al[1]).all() and al[2, 0] == 1
+
+
+# ------------------------------------------------------------------------------------------ method: safe
+from apf_guidance.safety import SafetyParams  # noqa: E402
+
+PS = P.with_(method="safe", a_max_mps2=2.5, v_max_mps=1.05)
+
+
+def _safe_setup(mode="velocity"):
+    return TickSetup(PS, ObstacleSet(), FENCE, 0.5, mode, True, barrier_params(2.5, 0.5, PS.body_size_m, PS.v_max_mps),
+                     0.5, safety=SafetyParams(pair_distance_m=1.5), reference_slack_mps=0.5)
+
+
+def _head_on(neighbour_vel):
+    ids, pos = np.array([1]), np.array([[0.0, 0, -5]])
+    vel, goal = np.array([[1.0, 0, 0]]), np.array([[10.0, 0, -5]])
+    snap = SwarmSnapshot(1.0, np.array([2]), np.array([[2.5, 0, -5]]), np.array([neighbour_vel], float),
+                         Spheres(), np.zeros((0, 3)))
+    return compute(ids, pos, vel, goal, _safe_setup("accel"), snap)
+
+
+def test_safe_uses_the_neighbours_velocity_from_mavlink():
+    closing, leaving = _head_on([-1.0, 0, 0]), _head_on([1.0, 0, 0])
+    # the same neighbour position: only an approaching neighbour makes the layer brake and veer
+    assert closing.barrier_cut[0] and not leaving.barrier_cut[0]
+    assert closing.accel_ned_mps2[0, 0] < leaving.accel_ned_mps2[0, 0]
+    assert np.linalg.norm(closing.accel_ned_mps2[0]) <= PS.a_max_mps2 + 1e-9
+
+
+def test_safe_velocity_targets_integrate_the_layer_into_the_reference():
+    ids, pos = np.array([1]), np.array([[0.0, 0, -5]])
+    vel, goal = np.array([[0.5, 0, 0]]), np.array([[10.0, 0, -5]])
+    snap = _snap()
+    first = compute(ids, pos, vel, goal, _safe_setup(), snap)             # no reference yet: from the vehicle
+    assert np.linalg.norm(first.vel_target_ned_mps[0] - vel[0]) < 1e-9
+    ref = first.vel_target_ned_mps.copy()
+    nxt = compute(ids, pos, vel, goal, _safe_setup(), snap, ref, np.array([0.02]))
+    step = np.linalg.norm(nxt.vel_target_ned_mps[0] - ref[0])
+    assert 0 < step <= PS.a_max_mps2 * 0.02 + 1e-9                      # a double integrator within a_max
+    assert nxt.vel_target_ned_mps[0, 0] > ref[0, 0]                     # towards the goal
+    # a reference far from what the vehicle does is pulled back to within the slack
+    far = compute(ids, pos, vel, goal, _safe_setup(), snap, np.array([[-1.0, 0, 0]]), np.array([0.02]))
+    assert np.linalg.norm(far.vel_target_ned_mps[0] - vel[0]) <= 0.5 + 1e-9
+
+
+def test_safe_drops_absurd_neighbour_velocities():
+    res = _head_on([np.nan, 0, 0])
+    assert np.all(np.isfinite(res.accel_ned_mps2))
+
+
+def test_tick_setup_widens_the_margins_for_velocity_targets_only():
+    from apf_guidance.node.config import load_guidance
+    from apf_guidance.node.tick import tick_setup
+    from apf_guidance.scenario import parse_scenario
+
+    sc = parse_scenario({"name": "margins", "vehicles": [{"sysid": 1, "start_ned_m": [0, 0, -5]}],
+                         "formations": {"f": {"shape": "explicit", "slots_ned_m": [[5, 0, -5]]}},
+                         "schedule": [{"formation": "f"}], "guidance": {"tracking_margin_m": 0.4}})
+    cfg = load_guidance(sc)
+    vel = tick_setup(sc.params, sc, cfg)
+    acc = tick_setup(sc.params, sc, cfg.model_copy(update={"setpoint": "accel"}))
+    paper = tick_setup(sc.params.with_(method="paper"), sc, cfg)
+    assert sc.params.method == "safe" and paper.safety is None
+    assert vel.safety.pair_distance_m == sc.safety.pair_distance_m + 0.4
+    assert vel.safety.threat_margin_m == sc.safety.threat_margin_m + 0.4
+    assert acc.safety == sc.safety
