@@ -1,45 +1,128 @@
 """``apf-guidance``: run the guidance node for one vehicle, or for many in one process.
 
-Exit status: 0 after a clean stop (SIGINT/SIGTERM or ``--duration``), 2 on a bad command line or config.
+Talkative by default: the node says what it waits for (no HEARTBEAT from its autopilot, and which
+sysids it hears instead) and prints its state changes (in control, pilot took over, refusals) without
+``-v``. Every bad input (port, address, connection string, log path, config) is one line naming the
+value and the fix, exit status 2, no traceback. Only the standard library is imported before the
+arguments are parsed, so ``--help`` and argument errors are fast.
+
+Exit status: 0 after a clean stop (SIGINT/SIGTERM or ``--duration``), 1 no HEARTBEAT within
+``--connect-timeout``, 2 a bad command line, config, port, address or log path.
 """
 
 from __future__ import annotations
 
 import argparse
-import asyncio
 import contextlib
-import gc
+import errno
 import logging
+import os
 import signal
 import sys
+import time
 from pathlib import Path
-
-from ..frames import GeoOrigin
-from ..scenario import ScenarioError, load_scenario
-from .config import GuidanceSection, NodeSettings, load_guidance
-from .link import open_link
-from .node import GuidanceNode, TickBatcher
-from .world import SwarmFrame, Traffic
+from typing import Any
 
 DEFAULT_CONFIG = "configs/formation_change.yaml"
+LOG = logging.getLogger("apf_guidance.node")
+# pymavlink connection-string schemes (mavutil.mavlink_connection) that take HOST:PORT
+URL_SCHEMES = ("tcp", "tcpin", "udp", "udpin", "udpout", "udpbcast")
+URL_EXAMPLES = "e.g. udpin:0.0.0.0:14540, tcp:127.0.0.1:5760 or /dev/ttyACM0"
+# the node's event kinds (GuidanceNode.report) printed at the default log level: its state changes
+STATE_KINDS = frozenset({"control", "takeover", "failsafe", "stale", "resume", "mission", "formation", "takeoff",
+                         "error", "mode", "origin", "limits", "waiting", "command"})
+HEARTBEAT_FIRST_WARN_S = 5.0     # say that no HEARTBEAT came after this long...
+HEARTBEAT_REPEAT_S = 30.0        # ...and again at this slow rate while it does not come
+MAV_TYPE_GCS, MAV_TYPE_ONBOARD = 6, 18
+
+
+class StartError(Exception):
+    """A resource the node cannot use (port taken, address not on this machine, log path): one line."""
 
 
 def parse_sysids(text: str) -> list[int]:
     """``3``, ``1-100`` or ``1,2,7-9``; each 1..250."""
     out: list[int] = []
-    for part in text.split(","):
-        part = part.strip()
-        if "-" in part:
-            a, b = part.split("-", 1)
-            lo, hi = int(a), int(b)
-            if lo > hi:
-                raise ValueError(f"range {part!r} runs backwards")
-            out.extend(range(lo, hi + 1))
-        elif part:
-            out.append(int(part))
+    try:
+        for part in text.split(","):
+            part = part.strip()
+            if "-" in part:
+                a, b = part.split("-", 1)
+                lo, hi = int(a), int(b)
+                if lo > hi:
+                    raise ValueError(f"range {part!r} runs backwards")
+                out.extend(range(lo, hi + 1))
+            elif part:
+                out.append(int(part))
+    except ValueError as err:
+        if "backwards" in str(err):
+            raise
+        out = []
     if not out or any(not 1 <= s <= 250 for s in out) or len(set(out)) != len(out):
         raise ValueError(f"{text!r}: give distinct sysids 1..250, e.g. 3 or 1-100")
     return out
+
+
+def port_number(text: str) -> int:
+    """An argparse type: a UDP/TCP port 1..65535."""
+    try:
+        port = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a port number; give 1..65535") from None
+    if not 1 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"{port} is not a port number; give 1..65535")
+    return port
+
+
+def check_connect(url: str) -> str:
+    """``url`` if pymavlink can open it as given, else ValueError naming what is wrong and a fix.
+
+    Accepted: SCHEME:HOST:PORT for the schemes in URL_SCHEMES, HOST:PORT (pymavlink: UDP, listening),
+    or a serial device that exists (/dev/ttyACM0, COM3)."""
+    if "://" in url:
+        raise ValueError(f"{url!r} is not a pymavlink connection string ({URL_EXAMPLES})")
+    scheme, sep, rest = url.partition(":")
+    if sep and scheme.lower() in URL_SCHEMES:
+        host, sep2, port = rest.rpartition(":")
+        if not sep2 or not host:
+            raise ValueError(f"{url!r}: give {scheme}:HOST:PORT, e.g. {scheme}:127.0.0.1:14550")
+        _check_port_text(url, port)
+        return url
+    if sep:
+        if rest.isdigit() and scheme and "/" not in scheme:     # HOST:PORT, which pymavlink reads as UDP
+            _check_port_text(url, rest)
+            return url
+        raise ValueError(f"{url!r}: unknown scheme {scheme!r}; use one of {', '.join(URL_SCHEMES)} "
+                         f"({URL_EXAMPLES})")
+    if not os.path.exists(url):
+        raise ValueError(f"{url!r}: no such serial device; connect the autopilot, check the device name "
+                         f"(ls /dev/tty*) or give a network link ({URL_EXAMPLES})")
+    return url
+
+
+def _check_port_text(url: str, port: str) -> None:
+    if not port.isdigit() or not 1 <= int(port) <= 65535:
+        raise ValueError(f"{url!r}: {port!r} is not a port number; give 1..65535")
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("apf-guidance")
+    except PackageNotFoundError:
+        return "unknown (not installed; pip install -e .)"
+
+
+class _VersionAction(argparse.Action):
+    """``--version``, with the package metadata read only when asked."""
+
+    def __init__(self, option_strings, dest, **kw) -> None:
+        super().__init__(option_strings, dest, nargs=0, help="print the version and exit")
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        print(f"{parser.prog} {_version()}")
+        parser.exit()
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -51,13 +134,14 @@ def build_parser() -> argparse.ArgumentParser:
                     "guidance.setpoint in the config). "
                     "Positions are local NED metres (z down).",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ap.add_argument("--version", action=_VersionAction)
     ap.add_argument("--sysid", required=True,
                     help="MAVLink system id of the vehicle to guide (1..250); a range such as 1-100 or a "
                          "list 1,2,5 runs one node per sysid in this one process")
-    ap.add_argument("--udp", type=int, default=None, metavar="PORT",
+    ap.add_argument("--udp", type=port_number, default=None, metavar="PORT",
                     help="UDP port to listen on for the vehicle (default: BASE_PORT + sysid, e.g. 14553 for "
                          "sysid 3); replies go to the address the vehicle sends from")
-    ap.add_argument("--base-port", type=int, default=14550, metavar="P",
+    ap.add_argument("--base-port", type=port_number, default=14550, metavar="P",
                     help="with no --udp: each node listens on P + sysid")
     ap.add_argument("--udp-host", default="127.0.0.1",
                     help="address to bind the UDP socket to (0.0.0.0 for a vehicle on another machine)")
@@ -83,12 +167,18 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--telemetry-timeout", type=float, default=None, metavar="S",
                     help="stop commanding when LOCAL_POSITION_NED is older than this, in autopilot seconds "
                          "(default: the config's guidance.telemetry_timeout_s, 0.5)")
+    ap.add_argument("--connect-timeout", type=float, default=None, metavar="S",
+                    help="exit with status 1 if no HEARTBEAT from the autopilot arrives within S wall-clock "
+                         f"seconds (default: keep waiting, saying so after {HEARTBEAT_FIRST_WARN_S:g} s and every "
+                         f"{HEARTBEAT_REPEAT_S:g} s)")
     ap.add_argument("--compid", type=int, default=191,
                     help="the node's own MAVLink component id (191 = MAV_COMP_ID_ONBOARD_COMPUTER)")
     ap.add_argument("--no-statustext", action="store_true", help="do not send STATUSTEXT reports")
     ap.add_argument("--duration", type=float, default=None, metavar="S",
                     help="stop cleanly after this many wall-clock seconds (default: run until SIGINT/SIGTERM)")
-    ap.add_argument("-v", "--verbose", action="count", default=0, help="more log output on stderr (-vv: debug)")
+    ap.add_argument("-v", "--verbose", action="count", default=0,
+                    help="more log output on stderr (default: warnings and state changes; -v: every event; "
+                         "-vv: debug)")
     return ap
 
 
@@ -104,17 +194,159 @@ def _log_path(arg: str | None, sysid: int, many: bool) -> Path | None:
     if arg is None:
         return None
     if "{sysid}" in arg:
-        return Path(arg.format(sysid=sysid))
-    p = Path(arg)
-    if many or p.is_dir() or arg.endswith("/"):
-        p.mkdir(parents=True, exist_ok=True)
-        return p / f"node_{sysid}.mcap"
-    p.parent.mkdir(parents=True, exist_ok=True)
+        p = Path(arg.format(sysid=sysid))
+    else:
+        p = Path(arg)
+        if many or p.is_dir() or arg.endswith("/"):
+            p = p / f"node_{sysid}.mcap"
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise StartError(f"--log {arg}: cannot create the folder {p.parent} ({err.strerror or err}); "
+                         "give a --log path in a writable folder") from None
     return p
 
 
-async def run_nodes(args: argparse.Namespace, sysids: list[int], scenario, cfg: GuidanceSection) -> None:
+def describe_os_error(err: OSError, where: str, flag: str) -> str:
+    """One line for a socket/device error: what (``where``), why, and the fix (``flag`` to change)."""
+    if err.errno == errno.EADDRINUSE:
+        return (f"{where} is already in use (another apf-guidance, an emulator or a ground station holds it); "
+                f"stop that program or give another {flag}")
+    if err.errno == errno.EADDRNOTAVAIL:
+        return f"{where}: that address is not on this machine; bind 127.0.0.1 or 0.0.0.0 ({flag})"
+    if err.errno == errno.EACCES:
+        return f"{where}: permission denied (ports below 1024 need root); give a port above 1023 ({flag})"
+    return f"{where}: {err.strerror or err}; check {flag}"
+
+
+def heard_autopilots(heard: dict[tuple[int, int], int], own: int) -> list[int]:
+    """Sysids whose autopilot (component 1, not a ground station or companion) sent a HEARTBEAT."""
+    return sorted({s for (s, c), mav_type in heard.items()
+                   if c == 1 and s != own and mav_type not in (MAV_TYPE_GCS, MAV_TYPE_ONBOARD)})
+
+
+def waiting_message(sysid: int, where: str, waited_s: float, heard: list[int], received: int) -> str:
+    """What a node without its autopilot's HEARTBEAT says (pure, so it is tested as text)."""
+    head = f"sysid {sysid}: no HEARTBEAT from sysid {sysid} on {where} after {waited_s:.0f} s"
+    if heard:
+        return (f"{head}; heard sysids {heard} instead: is --sysid right (the autopilot's MAV_SYS_ID / "
+                "SYSID_THISMAV)?")
+    if received:
+        return f"{head}; received {received} datagram(s) but no autopilot HEARTBEAT"
+    return f"{head}; nothing received: is the autopilot (or emulator) running and sending to this address?"
+
+
+class _DefaultLevel(logging.Filter):
+    """The default log level: warnings, the node's state changes and its start-up line."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.levelno >= logging.WARNING:
+            return True
+        args = record.args
+        if record.name == LOG.name and isinstance(args, tuple):
+            if record.msg == "sysid %d: %s: %s" and len(args) == 3:
+                return args[1] in STATE_KINDS
+            return isinstance(record.msg, str) and record.msg.startswith("%d node(s) running")
+        return False
+
+
+def setup_logging(verbose: int) -> None:
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("%(asctime)s %(name)s %(levelname)s %(message)s"))
+    if verbose == 0:
+        handler.addFilter(_DefaultLevel())
+    root = logging.getLogger()
+    root.handlers[:] = [handler]
+    root.setLevel(logging.DEBUG if verbose >= 2 else logging.INFO)
+
+
+class HeartbeatWatch:
+    """Per node: which HEARTBEATs came (wrapped around its message callback), and the waiting messages."""
+
+    def __init__(self, node: Any, where: str) -> None:
+        self.node, self.where = node, where
+        self.heard: dict[tuple[int, int], int] = {}
+        self.warned = False
+        inner = node.on_message
+
+        def on_message(msg: Any, wall: float, addr: Any = None) -> None:
+            if msg.get_msgId() == 0:
+                self.heard[(msg.get_srcSystem(), msg.get_srcComponent())] = getattr(msg, "type", -1)
+            inner(msg, wall, addr)
+
+        node.on_message = on_message      # the link takes the callback at start: wrap before it
+
+    def connected(self) -> bool:
+        return self.node.vehicle.status is not None
+
+    def message(self, waited_s: float) -> str:
+        st = self.node.link.stats
+        return waiting_message(self.node.sysid, self.where, waited_s, heard_autopilots(self.heard, self.node.sysid),
+                               st.rx_datagrams or st.rx_messages)
+
+
+async def watch_heartbeats(watches: list[HeartbeatWatch], stop: Any, connect_timeout_s: float | None,
+                           first_s: float = HEARTBEAT_FIRST_WARN_S, every_s: float = HEARTBEAT_REPEAT_S) -> bool:
+    """Say which nodes still have no HEARTBEAT from their autopilot, first after ``first_s`` and then every
+    ``every_s``; say when it comes after all. Returns False (and sets ``stop``) at ``connect_timeout_s``."""
+    import asyncio
+
+    t0 = time.monotonic()
+    next_say = first_s
+    while True:
+        await asyncio.sleep(0.2)
+        waited = time.monotonic() - t0
+        missing = [w for w in watches if not w.connected()]
+        for w in watches:
+            if w.warned and w.connected():
+                w.warned = False
+                LOG.warning("sysid %d: HEARTBEAT from the autopilot on %s after %.1f s", w.node.sysid, w.where, waited)
+        if not missing:
+            return True
+        if connect_timeout_s is not None and waited >= connect_timeout_s:
+            for w in missing[:3]:
+                LOG.error("%s; giving up (--connect-timeout %g)", w.message(waited), connect_timeout_s)
+            if len(missing) > 3:
+                LOG.error("no HEARTBEAT for %d of %d nodes; giving up (--connect-timeout %g)", len(missing),
+                          len(watches), connect_timeout_s)
+            stop.set()
+            return False
+        if waited >= next_say:
+            next_say = waited + every_s
+            for w in missing[:3]:
+                w.warned = True
+                LOG.warning("%s", w.message(waited))
+            if len(missing) > 3:
+                for w in missing[3:]:
+                    w.warned = True
+                LOG.warning("no HEARTBEAT for %d of %d nodes after %.0f s (sysids %s)", len(missing), len(watches),
+                            waited, _ranges([w.node.sysid for w in missing]))
+
+
+def _ranges(ids: list[int]) -> str:
+    """1,2,3,5 -> '1-3,5'."""
+    out, ids = [], sorted(ids)
+    i = 0
+    while i < len(ids):
+        j = i
+        while j + 1 < len(ids) and ids[j + 1] == ids[j] + 1:
+            j += 1
+        out.append(str(ids[i]) if i == j else f"{ids[i]}-{ids[j]}")
+        i = j + 1
+    return ",".join(out)
+
+
+async def run_nodes(args: argparse.Namespace, sysids: list[int], scenario, cfg) -> bool:
+    """Run the nodes until SIGINT/SIGTERM or ``--duration``; False if ``--connect-timeout`` expired."""
+    import asyncio
+    import gc
+
+    from ..frames import GeoOrigin
     from ..logging_mcap import RunLogWriter
+    from .config import NodeSettings
+    from .link import open_link
+    from .node import GuidanceNode, TickBatcher
+    from .world import SwarmFrame, Traffic
 
     many = len(sysids) > 1
     home = GeoOrigin(scenario.home_lat_deg, scenario.home_lon_deg, scenario.home_alt_msl_m)
@@ -123,15 +355,19 @@ async def run_nodes(args: argparse.Namespace, sysids: list[int], scenario, cfg: 
         shared = Traffic(SwarmFrame(home), cfg.neighbour_timeout_s, cfg.threat_timeout_s,
                          {th.name: th.radius_m for th in scenario.threats}, cfg.threat_radius_m)
     nodes: list[GuidanceNode] = []
+    watches: list[HeartbeatWatch] = []
+    places: list[tuple[str, str]] = []   # per node: where it listens, and the flag that sets it
     writers = []
     batcher = TickBatcher(defer=many)   # many nodes: the ticks due together run as one vectorised call
     try:
         for k, sid in enumerate(sysids):
             if args.connect:
-                url = args.connect
+                url, where, flag = args.connect, args.connect, "--connect URL"
             else:
                 port = args.udp if args.udp is not None else args.base_port + sid
                 url = f"udpserver:{args.udp_host}:{port}"
+                where = f"udp {args.udp_host}:{port}"
+                flag = "--udp PORT" if args.udp is not None else "--base-port"
             settings = NodeSettings(sysid=sid, connect=url, baud=args.baud, compid=args.compid, arm=args.arm,
                                     takeoff_alt_m=args.takeoff_alt, flavor=args.flavor,
                                     log_path=None, statustext=not args.no_statustext)
@@ -140,8 +376,12 @@ async def run_nodes(args: argparse.Namespace, sysids: list[int], scenario, cfg: 
             if lp is not None:
                 # the 3D scene at 2 Hz: a node's log is mostly for plots; the emulator's truth log has the
                 # cluster's scene (at 10 Hz it was a third of the logging cost of the 100-node process)
-                writer = RunLogWriter(lp, f"node:{sid}", {"sysid": sid, "connect": url, "arm": args.arm,
-                                                          "config": str(scenario.source)}, scene_period_s=0.5)
+                try:
+                    writer = RunLogWriter(lp, f"node:{sid}", {"sysid": sid, "connect": url, "arm": args.arm,
+                                                              "config": str(scenario.source)}, scene_period_s=0.5)
+                except OSError as err:
+                    raise StartError(f"--log {args.log}: cannot write {lp} ({err.strerror or err}); "
+                                     "give a --log path in a writable folder") from None
                 writer.scenario(scenario)
                 writers.append(writer)
             link = open_link(sid, args.compid, url, args.baud)
@@ -151,17 +391,22 @@ async def run_nodes(args: argparse.Namespace, sysids: list[int], scenario, cfg: 
                 link.keep_src = frozenset(sysids[:1]) if k == 1 else frozenset()
             # one shared picture of the swarm: node 0 feeds it with everything it hears, node 1 adds
             # node 0's own vehicle (which node 0 never hears as a neighbour)
-            nodes.append(GuidanceNode(settings, scenario, cfg, link, traffic=shared, traffic_owner=(k == 0),
-                                      traffic_sources=frozenset(sysids[:1]) if k == 1 else frozenset(),
-                                      log_writer=writer, batcher=batcher))
-        for n in nodes:
-            await n.start()
+            node = GuidanceNode(settings, scenario, cfg, link, traffic=shared, traffic_owner=(k == 0),
+                                traffic_sources=frozenset(sysids[:1]) if k == 1 else frozenset(),
+                                log_writer=writer, batcher=batcher)
+            nodes.append(node)
+            watches.append(HeartbeatWatch(node, where))
+            places.append((where, flag))
+        for n, (where, flag) in zip(nodes, places, strict=True):
+            try:
+                await n.start()
+            except OSError as err:
+                raise StartError(describe_os_error(err, where, flag)) from None
         # the start-up objects (modules, configs, dialect tables) will live as long as the process: keep
         # them out of the garbage collector's scans, so that a collection during a tick stays short
         gc.collect()
         gc.freeze()
-        logging.getLogger("apf_guidance.node").info("%d node(s) running: sysid %s", len(nodes),
-                                                    args.sysid)
+        LOG.info("%d node(s) running: sysid %s", len(nodes), args.sysid)
         stop = asyncio.Event()
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
@@ -169,6 +414,7 @@ async def run_nodes(args: argparse.Namespace, sysids: list[int], scenario, cfg: 
                 loop.add_signal_handler(sig, stop.set)
         if args.duration is not None:
             loop.call_later(args.duration, stop.set)
+        watcher = asyncio.create_task(watch_heartbeats(watches, stop, args.connect_timeout))
         pending = {t for n in nodes for t in n._tasks}
         waiter = asyncio.create_task(stop.wait())
         pending.add(waiter)
@@ -178,8 +424,11 @@ async def run_nodes(args: argparse.Namespace, sysids: list[int], scenario, cfg: 
             done, pending = await asyncio.wait(pending, return_when=asyncio.FIRST_COMPLETED)
             for t in done:
                 if t is not waiter and not t.cancelled() and t.exception() is not None:
-                    logging.getLogger("apf_guidance.node").error("node task failed: %r", t.exception())
+                    LOG.error("node task failed: %r", t.exception())
         waiter.cancel()
+        connected = not watcher.done() or watcher.result()
+        watcher.cancel()
+        return connected
     finally:
         for n in nodes:
             await n.close()
@@ -191,14 +440,28 @@ async def run_nodes(args: argparse.Namespace, sysids: list[int], scenario, cfg: 
 def main(argv: list[str] | None = None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
-    logging.basicConfig(level=[logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)],
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
         sysids = parse_sysids(args.sysid)
     except ValueError as err:
         ap.error(f"--sysid {err}")
     if len(sysids) > 1 and (args.connect or args.udp is not None):
         ap.error("--connect and --udp take one sysid; with a range each node listens on --base-port + sysid")
+    if args.connect is not None:
+        try:
+            check_connect(args.connect)
+        except ValueError as err:
+            ap.error(f"argument --connect: {err}")
+    elif args.udp is None and args.base_port + max(sysids) > 65535:
+        ap.error(f"argument --base-port: {args.base_port} + sysid {max(sysids)} is above 65535; "
+                 f"give at most {65535 - max(sysids)}")
+    if args.connect_timeout is not None and not args.connect_timeout > 0:
+        ap.error(f"argument --connect-timeout: {args.connect_timeout:g}; give a positive number of seconds")
+    setup_logging(args.verbose)
+    import asyncio
+
+    from ..scenario import ScenarioError, load_scenario
+    from .config import load_guidance
+
     try:
         scenario = load_scenario(_resolve_config(args.config))
         if args.telemetry_timeout is not None:
@@ -210,13 +473,17 @@ def main(argv: list[str] | None = None) -> int:
         print(f"apf-guidance: {err}".replace('"', ""), file=sys.stderr)
         return 2
     try:
-        asyncio.run(run_nodes(args, sysids, scenario, cfg))
+        connected = asyncio.run(run_nodes(args, sysids, scenario, cfg))
     except KeyboardInterrupt:
-        pass
-    except OSError as err:
+        return 0
+    except StartError as err:
         print(f"apf-guidance: {err}", file=sys.stderr)
-        return 1
-    return 0
+        return 2
+    except OSError as err:
+        print(f"apf-guidance: {err.strerror or err} ({args.connect or 'udp'}); check --connect / --udp",
+              file=sys.stderr)
+        return 2
+    return 0 if connected else 1
 
 
 if __name__ == "__main__":
