@@ -1,0 +1,149 @@
+"""What a cluster run's summary says: the per-UAV table (or totals and the worst rows at large N), the
+emulator's real-time verdict and the exit status. Pure: numbers and dicts in, text and a status out.
+
+No stand-ins reach the reader: a distance that does not exist (no obstacle, no threat, a lone UAV) is
+"none", a number that could not be measured is "n/a". A run whose emulator fell behind real time is
+reported as such, not as a failure of the algorithm (issue 10).
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+from dataclasses import dataclass
+
+from .metrics import RunSummary, VehicleSummary
+
+EXIT_OK, EXIT_FAIL, EXIT_USAGE, EXIT_NOT_REAL_TIME = 0, 1, 2, 3
+COMPACT_ABOVE_N = 20      # more vehicles than this: totals and the worst rows instead of one row each
+WORST_ROWS = 5
+STATS_KEYS = ("t_sim_s", "wall_s", "lag_max_s", "lag_bound_s", "lag_over_bound_frac", "setpoint_age_ms_p50",
+              "setpoint_age_ms_p99", "setpoints_superseded", "setpoints_expired", "commands_deduplicated",
+              "real_time")
+HEAD = (" sysid  arrive_s  final_err_m  min_uav_m  min_obs_m  min_thr_m  max_v_mps  max_a_mps2  in_rho0_s  collided")
+
+
+def fmt(x: float | None, width: int = 6, digits: int = 2) -> str:
+    """A number for the table: '-' for None (not arrived), 'none' for inf (nothing to measure against),
+    'n/a' for NaN (not measured)."""
+    if x is None:
+        return "-".rjust(width)
+    if math.isnan(x):
+        return "n/a".rjust(width)
+    if math.isinf(x):
+        return "none".rjust(width)
+    return f"{x:{width}.{digits}f}"
+
+
+def vehicle_row(v: VehicleSummary) -> str:
+    return (f"{v.sysid:6d}    {fmt(v.arrival_time_s)}       {fmt(v.final_error_m)}     {fmt(v.min_uav_distance_m)}"
+            f"     {fmt(v.min_obstacle_clearance_m)}     {fmt(v.min_threat_clearance_m)}     {fmt(v.max_speed_mps)}"
+            f"      {fmt(v.max_accel_mps2)}     {fmt(v.time_inside_rho0_s)}  {'YES' if v.collided else 'no'}")
+
+
+def worst_vehicles(s: RunSummary, k: int = WORST_ROWS) -> list[VehicleSummary]:
+    """The ``k`` vehicles an operator should look at first: collided, then not arrived (largest final error),
+    then the closest approaches to another UAV."""
+    def badness(v: VehicleSummary) -> tuple:
+        err = v.final_error_m if math.isfinite(v.final_error_m) else math.inf
+        sep = v.min_uav_distance_m if math.isfinite(v.min_uav_distance_m) else math.inf
+        return (not v.collided, v.arrival_time_s is not None, -err, sep)
+
+    return sorted(s.vehicles, key=badness)[:k]
+
+
+def _stats_row(name: str, xs: list[float]) -> str:
+    finite = sorted(x for x in xs if math.isfinite(x))
+    if not finite:
+        return f"  {name:<22} none"
+    med = finite[len(finite) // 2] if len(finite) % 2 else 0.5 * (finite[len(finite) // 2 - 1] + finite[len(finite) // 2])
+    return f"  {name:<22} min {finite[0]:7.2f}   median {med:7.2f}   max {finite[-1]:7.2f}"
+
+
+def vehicle_table(s: RunSummary) -> str:
+    """One row per UAV up to COMPACT_ABOVE_N vehicles; above it, column statistics and the worst rows."""
+    vs = s.vehicles
+    if len(vs) <= COMPACT_ABOVE_N:
+        return "\n".join([HEAD, *(vehicle_row(v) for v in vs)])
+    arrivals = [v.arrival_time_s for v in vs if v.arrival_time_s is not None]
+    lines = [f"{len(vs)} UAVs (per-UAV rows: the run folder's logs; the {WORST_ROWS} worst below):",
+             _stats_row("arrive_s (arrived)", arrivals),
+             _stats_row("final_err_m", [v.final_error_m for v in vs]),
+             _stats_row("min_uav_m", [v.min_uav_distance_m for v in vs]),
+             _stats_row("min_obs_m", [v.min_obstacle_clearance_m for v in vs]),
+             _stats_row("min_thr_m", [v.min_threat_clearance_m for v in vs]),
+             _stats_row("max_v_mps", [v.max_speed_mps for v in vs]),
+             _stats_row("max_a_mps2", [v.max_accel_mps2 for v in vs]),
+             _stats_row("in_rho0_s", [v.time_inside_rho0_s for v in vs]),
+             HEAD, *(vehicle_row(v) for v in worst_vehicles(s))]
+    return "\n".join(lines)
+
+
+def totals_line(s: RunSummary) -> str:
+    arrived = sum(v.arrival_time_s is not None for v in s.vehicles)
+    sep = s.min_uav_distance_m
+    sep_text = f"{sep:.2f} m" if math.isfinite(sep) else "none (one UAV)"
+    return (f"arrived {arrived}/{len(s.vehicles)}; collisions: uav-uav {s.uav_collisions}, "
+            f"obstacle {s.obstacle_collisions}, threat {s.threat_collisions} "
+            f"(collision: centres < {s.body_size_m:g} m, surface < {s.body_size_m / 2:g} m); "
+            f"min uav-uav {sep_text} (safety line rho0 {s.rho0_m:g} m); "
+            f"speed limit {'BROKEN' if s.speed_limit_broken else 'kept'}, "
+            f"accel limit {'BROKEN' if s.accel_limit_broken else 'kept'}")
+
+
+@dataclass(frozen=True)
+class RealTime:
+    """The emulator's own account of its pace (its ``--stats-file``)."""
+
+    known: bool                 # the emulator reported it
+    real_time: bool             # True when unknown: nothing to blame
+    line: str                   # the summary's lag line
+    advice: str | None = None   # the not-real-time message, or None
+
+
+def realtime_verdict(stats: object, speedup: float, why_none: str = "this emulator has no --stats-file") -> RealTime:
+    """The lag line and verdict from the emulator's stats dict (``None``: not reported, because ``why_none``).
+    Bad or missing values never crash the summary: they make the verdict unknown and say so."""
+    if stats is None:
+        return RealTime(False, True, f"emulator lag: not reported ({why_none})")
+    if not isinstance(stats, dict):
+        return RealTime(False, True, f"emulator lag: unreadable stats ({type(stats).__name__}, not an object)")
+    missing = [k for k in STATS_KEYS if k not in stats]
+    if missing:
+        return RealTime(False, True, f"emulator lag: unreadable stats (missing {', '.join(missing)})")
+    try:
+        rt = stats["real_time"]
+        if not isinstance(rt, bool):
+            raise ValueError(f"real_time {rt!r} is not true/false")
+        num = {k: float(stats[k]) for k in STATS_KEYS if k != "real_time"}
+    except (TypeError, ValueError) as err:
+        return RealTime(False, True, f"emulator lag: unreadable stats ({err})")
+    line = (f"emulator lag: max {num['lag_max_s']:.2f} s behind real time (bound {num['lag_bound_s']:.2f} s, "
+            f"over it {100 * num['lag_over_bound_frac']:.1f} % of {num['t_sim_s']:.0f} simulated s in "
+            f"{num['wall_s']:.0f} s wall); setpoint age at the vehicle p50 {num['setpoint_age_ms_p50']:.0f} ms, "
+            f"p99 {num['setpoint_age_ms_p99']:.0f} ms; setpoints superseded {num['setpoints_superseded']:.0f}, "
+            f"expired {num['setpoints_expired']:.0f}; duplicate commands {num['commands_deduplicated']:.0f}")
+    if rt:
+        return RealTime(True, True, line)
+    slower = f"{speedup / 2:g}" if speedup > 0 else "0.5"
+    advice = (f"not real time: the emulator fell up to {num['lag_max_s']:.1f} s behind; rerun with --speedup "
+              f"{slower} or fewer vehicles")
+    return RealTime(True, False, line, advice)
+
+
+def signal_exit_status(signum: int) -> int:
+    """128 + the signal number, as a shell reports a process stopped by it (SIGINT 130, SIGTERM 143)."""
+    return 128 + int(signum)
+
+
+def verdict(summary_ok: bool | None, rt: RealTime, interrupted: int | None) -> tuple[str, int]:
+    """The result word and the exit status. An interrupted run is "interrupted" whatever it had flown; a
+    run that was not real time gets EXIT_NOT_REAL_TIME (its collisions or late arrivals are the pace's,
+    not the algorithm's); else OK (0) or FAIL (1; also when the run could not be summarised)."""
+    if interrupted is not None:
+        return f"interrupted ({signal.Signals(interrupted).name})", signal_exit_status(interrupted)
+    if not rt.real_time:
+        return "NOT REAL TIME", EXIT_NOT_REAL_TIME
+    if summary_ok:
+        return "OK", EXIT_OK
+    return "FAIL", EXIT_FAIL

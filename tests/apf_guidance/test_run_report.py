@@ -1,0 +1,85 @@
+"""The cluster summary's words: no inf/NaN stand-ins, a compact table at large N, the real-time verdict
+from the emulator's stats and the exit status of each outcome."""
+
+from __future__ import annotations
+
+import math
+import signal
+
+import pytest
+
+from apf_guidance import run_report as rr
+from apf_guidance.metrics import RunSummary, VehicleSummary
+
+REAL_TIME = {"t_sim_s": 120.0, "wall_s": 121.0, "lag_max_s": 0.03, "lag_bound_s": 0.04, "lag_over_bound_frac": 0.0,
+             "setpoint_age_ms_p50": 5.0, "setpoint_age_ms_p99": 15.0, "setpoints_superseded": 12,
+             "setpoints_expired": 0, "commands_deduplicated": 3, "real_time": True}
+BEHIND = {**REAL_TIME, "lag_max_s": 74.56, "lag_over_bound_frac": 0.93, "setpoint_age_ms_p50": 9130.0,
+          "real_time": False}
+
+
+def _vehicle(sysid: int, arrived: float | None = 30.0, err: float = 0.1, sep: float = 2.5, collided: bool = False,
+             obs: float = math.inf, thr: float = math.inf) -> VehicleSummary:
+    return VehicleSummary(sysid, arrived, err, sep, obs, thr, 1.0, 2.0, 0.0, collided)
+
+
+def _summary(vs: list[VehicleSummary]) -> RunSummary:
+    return RunSummary(tuple(vs), sum(v.collided for v in vs) // 2, 0, 0, False, False, 0.5, 2.0)
+
+
+def test_a_real_time_run_reports_its_lag_and_keeps_its_result():
+    rt = rr.realtime_verdict(REAL_TIME, speedup=1.0)
+    assert rt.known and rt.real_time and rt.advice is None
+    assert "max 0.03 s behind real time (bound 0.04 s" in rt.line and "p99 15 ms" in rt.line
+    assert rr.verdict(True, rt, None) == ("OK", 0)
+    assert rr.verdict(False, rt, None) == ("FAIL", 1)
+
+
+@pytest.mark.parametrize(("speedup", "suggested"), [(1.0, "0.5"), (2.0, "1"), (0.5, "0.25")])
+def test_a_run_that_fell_behind_gets_its_own_status_and_the_fix(speedup, suggested):
+    rt = rr.realtime_verdict(BEHIND, speedup=speedup)
+    assert rt.known and not rt.real_time
+    assert rt.advice == (f"not real time: the emulator fell up to 74.6 s behind; rerun with --speedup {suggested} "
+                         "or fewer vehicles")
+    # the collisions and late arrivals of such a run are the pace's, not the algorithm's
+    assert rr.verdict(False, rt, None) == ("NOT REAL TIME", rr.EXIT_NOT_REAL_TIME)
+    assert rr.verdict(True, rt, None) == ("NOT REAL TIME", 3)
+
+
+@pytest.mark.parametrize("stats", [None, [1, 2], "garbage", {"real_time": True}, {**REAL_TIME, "real_time": "no"},
+                                   {**REAL_TIME, "lag_max_s": "far"}, {**REAL_TIME, "wall_s": None}])
+def test_missing_or_bad_stats_never_crash_and_blame_nobody(stats):
+    rt = rr.realtime_verdict(stats, speedup=1.0)
+    assert not rt.known and rt.real_time and rt.advice is None
+    assert rt.line.startswith("emulator lag: ")
+    assert rr.verdict(True, rt, None) == ("OK", 0)
+
+
+@pytest.mark.parametrize(("sig", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143), (signal.SIGHUP, 129)])
+def test_an_interrupted_run_says_so_whatever_it_flew(sig, code):
+    assert rr.verdict(False, rr.realtime_verdict(BEHIND, 1.0), sig) == (f"interrupted ({sig.name})", code)
+
+
+def test_no_inf_or_nan_reaches_the_table():
+    s = _summary([_vehicle(1, err=math.nan), _vehicle(2, arrived=None, sep=math.inf)])
+    text = rr.vehicle_table(s) + rr.totals_line(s)
+    assert "inf" not in text and "nan" not in text.lower().replace("n/a", "")
+    row1, row2 = text.splitlines()[1:3]
+    assert row1.split()[2] == "n/a" and row1.split()[4] == "none" and row1.split()[5] == "none"
+    assert row2.split()[1] == "-" and row2.split()[3] == "none"
+    lone = _summary([_vehicle(7, sep=math.inf)])
+    assert "min uav-uav none (one UAV)" in rr.totals_line(lone)
+
+
+def test_a_hundred_vehicles_get_totals_and_the_worst_rows():
+    vs = [_vehicle(i, sep=2.0 + i / 100) for i in range(1, 101)]
+    vs[41] = _vehicle(42, arrived=None, err=7.5)
+    vs[76] = _vehicle(77, sep=0.3, collided=True)
+    vs[77] = _vehicle(78, sep=0.3, collided=True)
+    text = rr.vehicle_table(_summary(vs))
+    lines = text.splitlines()
+    assert len(lines) < 20
+    assert lines[0].startswith("100 UAVs")
+    assert any(ln.strip().startswith("final_err_m") and "max    7.50" in ln for ln in lines)
+    rows = lines[lines.index(rr.HEAD) + 1:]
+    assert [int(r.split()[0]) for r in rows] == [77, 78, 42, 1, 2]
