@@ -1,22 +1,29 @@
 #!/usr/bin/env python3
 """Fly a cluster over MAVLink: the emulator plus one guidance node per vehicle (or all in one process).
 
-Shows live progress (vehicles at their final slots, minimum separation so far) from the ground-station
-traffic, stops everything cleanly on completion, timeout or Ctrl-C (every child runs in its own process
-group and is terminated, then killed if it does not exit), gathers the node logs and the emulator's
-ground truth in one run folder, prints the offline simulator's summary table, writes the figures.
+Ground stations beside it: the emulator's GCS link goes to a private port this script binds, and every
+datagram is forwarded to ``--gcs-out`` (default udp 127.0.0.1:14550, as MAVProxy's ``--out``), both ways,
+so QGroundControl or ``mavproxy.py --master udpin:127.0.0.1:14550`` see and command every vehicle, and a
+ground station holding 14550 never stops a run. Shows progress (a live line on a terminal, plain periodic
+lines when piped), stops everything on completion, timeout or a signal (SIGINT, SIGTERM, SIGHUP: nodes
+first, emulator last, each child in its own process group; a second signal kills them at once; children
+die with this process even if it is killed), gathers the node logs and the emulator's ground truth in a
+new run folder per run (``runs/cluster-<scenario>-<flavor>-<date>-<time>``, ``runs/cluster-latest``
+links to the newest), prints the summary and the emulator's real-time verdict, writes the figures.
 
-Exit status: 0 all arrived without collision; 1 a collision or a vehicle that did not arrive (or a
-timeout); 2 a bad command line or config; 130 interrupted.
+Exit status: 0 all arrived without collision; 1 a collision, a vehicle that did not arrive, a timeout or
+a child that died; 2 a bad command line or config; 3 not real time (the emulator fell behind: the run says
+nothing about the algorithm); 128 + the signal when interrupted (SIGINT 130, SIGTERM 143, SIGHUP 129).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import json
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -26,7 +33,11 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "tools"))
 
+from gcs_relay import GcsRelay, parse_address  # noqa: E402
+
+from apf_guidance import run_report  # noqa: E402
 from apf_guidance.frames import GeoOrigin, geodetic_to_ned  # noqa: E402
 from apf_guidance.node.link import skip_frames  # noqa: E402
 from apf_guidance.scenario import ScenarioError, load_scenario  # noqa: E402
@@ -46,20 +57,42 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                     help="all guidance nodes in one process (apf-guidance --sysid 1-N)")
     ap.add_argument("--speedup", type=float, default=1.0, help="emulator speed-up (simulated s per real s)")
     ap.add_argument("--base-port", type=int, default=14550,
-                    help="UDP base: ground station at P, node of sysid S at P+S, vehicles at P+1000+S")
+                    help="UDP base: node of sysid S at P+S, vehicles at P+1000+S")
+    ap.add_argument("--gcs-out", action="append", default=None, metavar="HOST:PORT",
+                    help="forward the cluster's ground-station traffic to this address and its answers back to "
+                         "the vehicles, as MAVProxy --out (repeatable; 'none': no forwarding; default "
+                         "127.0.0.1:14550)")
     ap.add_argument("--origins", choices=("shared", "per-vehicle"), default="shared",
                     help="EKF origins of the emulated vehicles")
-    ap.add_argument("--out", type=Path, default=None, help="run folder (default runs/cluster-<scenario>-<flavor>)")
+    ap.add_argument("--out", type=Path, default=None,
+                    help="run folder (default: a new runs/cluster-<scenario>-<flavor>-<date>-<time>, linked from "
+                         "runs/cluster-latest); an existing one that holds files is moved aside, never overwritten")
     ap.add_argument("--timeout", type=float, default=None,
                     help="give up after this many simulated seconds (default: scenario duration + 60)")
     ap.add_argument("--hold", type=float, default=2.0,
                     help="complete once every vehicle has stayed at its final slot this long (simulated s)")
     ap.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
-    ap.add_argument("--quiet", action="store_true", help="no live progress line")
+    ap.add_argument("--quiet", action="store_true", help="no periodic progress lines (events are still printed)")
     ap.add_argument("--node-arg", action="append", default=[], help="extra argument for every node (repeatable)")
     ap.add_argument("--emulator-arg", action="append", default=[], help="extra argument for the emulator")
     ap.add_argument("--no-arm", action="store_true", help="do not pass --arm to the nodes (they will wait for a pilot)")
     return ap.parse_args(argv)
+
+
+SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+def _child_setup() -> None:
+    """In the child, before exec: take the stop signals again (the parent blocks them around the fork, and a
+    blocked mask survives exec), and get SIGTERM when spawn_cluster dies, even by SIGKILL (Linux prctl)."""
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, SIGNALS)
+    if sys.platform == "linux":
+        try:
+            import ctypes
+
+            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)   # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
 
 
 class Children:
@@ -70,37 +103,73 @@ class Children:
 
     def start(self, name: str, cmd: list[str], log_path: Path) -> subprocess.Popen:
         f = open(log_path, "wb")  # noqa: SIM115 - closed with the process
-        p = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, start_new_session=True, cwd=REPO)
-        p._logfile = f  # type: ignore[attr-defined]
-        self.procs[name] = p
+        # no signal handler may run between fork and the bookkeeping: a child must never go unrecorded
+        old = signal.pthread_sigmask(signal.SIG_BLOCK, SIGNALS)
+        try:
+            p = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, start_new_session=True, cwd=REPO,
+                                 preexec_fn=_child_setup)
+            p._logfile = f  # type: ignore[attr-defined]
+            self.procs[name] = p
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old)
         return p
+
+    def kill_now(self) -> None:
+        """SIGKILL every child's group (the second signal); never blocks."""
+        for p in self.procs.values():
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(p.pid, signal.SIGKILL)
 
     def stop(self, names: list[str] | None = None, grace_s: float = 10.0) -> None:
         names = list(self.procs) if names is None else names
         for n in names:
             p = self.procs[n]
             if p.poll() is None:
-                try:
+                with contextlib.suppress(ProcessLookupError):
                     os.killpg(p.pid, signal.SIGTERM)
-                except ProcessLookupError:
-                    pass
         deadline = time.monotonic() + grace_s
         for n in names:
             p = self.procs[n]
             try:
                 p.wait(max(0.1, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
-                try:
+                with contextlib.suppress(ProcessLookupError):
                     os.killpg(p.pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
                 p.wait(5)
             # the group may hold grandchildren: make sure none survive
-            try:
+            with contextlib.suppress(ProcessLookupError, PermissionError):
                 os.killpg(p.pid, signal.SIGKILL)
-            except (ProcessLookupError, PermissionError):
-                pass
             p._logfile.close()  # type: ignore[attr-defined]
+
+
+class Interrupted(Exception):
+    """A stop signal arrived while the cluster flew (or while the report was written)."""
+
+
+class StopSignals:
+    """SIGINT, SIGTERM and SIGHUP: the first stops the run (nodes first, emulator last); one more while the
+    children stop kills them at once. ``first`` is the signal number that interrupted the run."""
+
+    def __init__(self, kids: Children) -> None:
+        self.kids = kids
+        self.first: int | None = None
+        self.phase = "run"          # run: raise; stopping: escalate; report: raise (skip the figures)
+        for sig in SIGNALS:
+            signal.signal(sig, self._on_signal)
+
+    def _on_signal(self, signum: int, _frame) -> None:
+        name = signal.Signals(signum).name
+        if self.first is None:
+            self.first = signum
+            print(f"\nspawn_cluster.py: {name}: stopping every child (nodes first, then the emulator; "
+                  "again to kill them at once)", file=sys.stderr, flush=True)
+            if self.phase != "stopping":
+                raise Interrupted(name)
+        elif self.phase == "stopping":
+            print(f"\nspawn_cluster.py: {name} again: killing every child now", file=sys.stderr, flush=True)
+            self.kids.kill_now()
+        elif self.phase == "report":
+            raise Interrupted(name)
 
 
 PROGRESS_MSG_IDS = frozenset({0, 33, 253})
@@ -109,21 +178,19 @@ PROGRESS_MSG_IDS = frozenset({0, 33, 253})
 class Progress:
     """Live view from the GCS link: GLOBAL_POSITION_INT of every vehicle, in the swarm frame."""
 
-    def __init__(self, scenario, port: int) -> None:
-        os.environ.setdefault("MAVLINK20", "1")
+    def __init__(self, scenario, send) -> None:
         from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
         self.sc = scenario
+        self.send = send                      # (bytes, addr) -> None, towards a vehicle
         self.home = GeoOrigin(scenario.home_lat_deg, scenario.home_lon_deg, scenario.home_alt_msl_m)
         self.final = scenario.formations[scenario.schedule[-1].formation]
         self.pos: dict[int, np.ndarray] = {}
+        self.heartbeats: set[int] = set()
         self.t_s = 0.0
         self.min_sep = math.inf
         self.arrived_since: float | None = None
         self.texts: list[str] = []
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", port))
-        self.sock.setblocking(False)
         self.mav = mavlink.MAVLink(None, 255, 190)
         self.mav.robust_parsing = True
         self._asked: dict[int, float] = {}   # sysid -> when GLOBAL_POSITION_INT was last asked for
@@ -137,43 +204,39 @@ class Progress:
             return
         self._asked[sysid] = now
         msg = self.mav.command_long_encode(sysid, 1, 511, 0, 33, 200000, 0, 0, 0, 0, 0)
-        try:
-            self.sock.sendto(msg.pack(self.mav), addr)
-        except OSError:
-            pass
+        self.send(msg.pack(self.mav), addr)
 
-    def poll(self) -> None:
-        while True:
-            try:
-                data, addr = self.sock.recvfrom(65536)
-            except BlockingIOError:
-                break
-            # decode only what the progress view uses (GLOBAL_POSITION_INT, STATUSTEXT), found from the headers
-            data = skip_frames(data, frozenset(), frozenset(), PROGRESS_MSG_IDS)
-            if not data:
-                continue
-            for m in self.mav.parse_buffer(data) or []:
-                mid = m.get_msgId()
-                if mid == 33:
-                    sid = m.get_srcSystem()
-                    if sid in self.sc.sysids:
-                        self.pos[sid] = geodetic_to_ned(m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3, self.home)
-                        self.t_s = max(self.t_s, m.time_boot_ms * 1e-3)
-                elif mid == 253:
-                    self.texts.append(f"{m.get_srcSystem()}: {m.text}")
-                elif mid == 0 and m.get_srcComponent() == 1:
-                    sid = m.get_srcSystem()
-                    if sid in self.sc.sysids and time.monotonic() - self._heard.get(sid, -math.inf) > 1.0:
+    def feed(self, data: bytes, addr: tuple) -> None:
+        # decode only what the progress view uses (GLOBAL_POSITION_INT, STATUSTEXT), found from the headers
+        data = skip_frames(data, frozenset(), frozenset(), PROGRESS_MSG_IDS)
+        if not data:
+            return
+        for m in self.mav.parse_buffer(data) or []:
+            mid = m.get_msgId()
+            if mid == 33:
+                sid = m.get_srcSystem()
+                if sid in self.sc.sysids:
+                    self.pos[sid] = geodetic_to_ned(m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3, self.home)
+                    self.t_s = max(self.t_s, m.time_boot_ms * 1e-3)
+                self._heard[sid] = time.monotonic()
+            elif mid == 253:
+                self.texts.append(f"{m.get_srcSystem()}: {m.text}")
+            elif mid == 0 and m.get_srcComponent() == 1:
+                sid = m.get_srcSystem()
+                if sid in self.sc.sysids:
+                    self.heartbeats.add(sid)
+                    if time.monotonic() - self._heard.get(sid, -math.inf) > 1.0:
                         self._ask_positions(sid, addr)
-                if mid == 33:
-                    self._heard[m.get_srcSystem()] = time.monotonic()
+
+    def update(self) -> None:
         if len(self.pos) >= 2:
             p = np.array(list(self.pos.values()))
-            d = np.linalg.norm(p[:, None] - p[None], axis=2)
-            d[np.diag_indices(len(p))] = np.inf
             airborne = p[:, 2] < -0.5
             if airborne.sum() >= 2:
-                self.min_sep = min(self.min_sep, float(d[np.ix_(airborne, airborne)].min()))
+                q = p[airborne]
+                d = np.linalg.norm(q[:, None] - q[None], axis=2)
+                d[np.diag_indices(len(q))] = np.inf
+                self.min_sep = min(self.min_sep, float(d.min()))
 
     def arrived(self) -> int:
         tol = self.sc.arrival_tolerance_m
@@ -187,22 +250,32 @@ class Progress:
         self.arrived_since = None
         return False
 
+    def line(self) -> str:
+        sep = "none yet" if not math.isfinite(self.min_sep) else f"{self.min_sep:5.2f} m"
+        return (f"t={self.t_s:6.1f}s  seen {len(self.pos)}/{self.sc.n}  at final slots {self.arrived()}/{self.sc.n}"
+                f"  min separation {sep}")
 
-def summarize_run(out: Path, scenario) -> tuple[str, bool]:
-    """The offline simulator's summary table for the run folder (ground truth + node goals)."""
+
+def summarize_run(out: Path, scenario):
+    """The run's metrics from the run folder (ground truth + node goals), and the sysids whose node never
+    logged a goal (measured against their final slot instead of a stand-in)."""
     from apf_guidance.logging_mcap import read_run
-    from apf_guidance.metrics import format_table, summarize
+    from apf_guidance.metrics import summarize
 
     run = read_run(out)
     p = scenario.params
     keep = np.all(np.isfinite(run.pos_ned_m.reshape(len(run.t_s), -1)), axis=1)
+    if not keep.any():
+        raise ValueError("no step with every vehicle's position in the logs")
     pos = run.pos_ned_m[keep]
     t = run.t_s[keep]
     vel = np.nan_to_num(run.vel_ned_mps[keep])
     acc = np.nan_to_num(run.accel_ned_mps2[keep])
     goal = run.goal_ned_m[keep].copy()
+    final = scenario.formations[scenario.schedule[-1].formation]
+    no_goal = []
     # before a node logged its first goal, use its first goal (the take-off point)
-    for j in range(goal.shape[1]):
+    for j, sid in enumerate(run.sysids):
         col = goal[:, j]
         ok = np.all(np.isfinite(col), axis=1)
         if ok.any():
@@ -212,13 +285,72 @@ def summarize_run(out: Path, scenario) -> tuple[str, bool]:
                 if not ok[k]:
                     col[k] = col[k - 1]
         else:
-            col[:] = np.nan
+            no_goal.append(int(sid))
+            col[:] = final[scenario.index_of(int(sid))] if int(sid) in scenario.sysids else pos[-1, j]
     radii = run.threat_radii_m
     thr = run.threats_ned_m[keep] if run.threats_ned_m.shape[1] else np.zeros((len(t), 0, 3))
-    s = summarize(t, pos, vel, acc, np.nan_to_num(goal, nan=1e9), run.sysids, scenario.obstacles, np.nan_to_num(thr),
+    s = summarize(t, pos, vel, acc, goal, run.sysids, scenario.obstacles, np.nan_to_num(thr),
                   radii, arrival_tolerance_m=scenario.arrival_tolerance_m, body_size_m=p.body_size_m,
                   rho0_m=p.rho0_m, v_max_mps=p.v_max_mps, a_max_mps2=p.a_max_mps2)
-    return format_table(s), s.ok and len(run.sysids) == scenario.n
+    return s, no_goal
+
+
+def new_run_folder(out: Path | None, runs: Path, stem: str, stamp: str) -> tuple[Path, str | None]:
+    """The run's folder and a note, never reusing a previous run's files: the default is a new
+    ``runs/<stem>-<stamp>`` (``-2``, ``-3`` on a clash) linked from ``runs/cluster-latest``; an explicit
+    ``--out`` that already holds files is moved aside to ``<out>-<its date>`` first."""
+    note = None
+    if out is None:
+        runs.mkdir(parents=True, exist_ok=True)
+        out = runs / f"{stem}-{stamp}"
+        k = 2
+        while out.exists():
+            out = runs / f"{stem}-{stamp}-{k}"
+            k += 1
+        out.mkdir(parents=True)
+        link = runs / "cluster-latest"
+        tmp = runs / f".cluster-latest-{os.getpid()}"
+        try:
+            with contextlib.suppress(FileNotFoundError):
+                tmp.unlink()
+            tmp.symlink_to(out.name)
+            os.replace(tmp, link)
+        except OSError as err:        # e.g. no symlinks on this filesystem: the run folder is still printed
+            note = f"cannot link {link} ({err})"
+        return out, note
+    if out.exists() and any(out.iterdir()):
+        when = time.strftime("%Y%m%d-%H%M%S", time.localtime(out.stat().st_mtime))
+        aside = out.with_name(f"{out.name}-{when}")
+        k = 2
+        while aside.exists():
+            aside = out.with_name(f"{out.name}-{when}-{k}")
+            k += 1
+        out.rename(aside)
+        note = f"moved the previous run in {out} to {aside}"
+    out.mkdir(parents=True, exist_ok=True)
+    return out, note
+
+
+def emulator_has_stats_file(py: str) -> bool:
+    """Whether this emulator takes --stats-file (older ones reject unknown flags)."""
+    try:
+        r = subprocess.run([py, "-m", "sim_autopilot", "--help"], capture_output=True, text=True, timeout=60,
+                           cwd=REPO)
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+    return "--stats-file" in r.stdout
+
+
+def read_stats(path: Path | None) -> tuple[object, str]:
+    """The emulator's stats object (None if absent) and why it is absent."""
+    if path is None:
+        return None, "this emulator has no --stats-file"
+    try:
+        return json.loads(path.read_text()), ""
+    except FileNotFoundError:
+        return None, f"the emulator wrote no {path.name}"
+    except (OSError, ValueError) as err:
+        return f"{type(err).__name__}: {err}", ""
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -237,34 +369,59 @@ def main(argv: list[str] | None = None) -> int:
     if args.n is not None and args.n != sc.n:
         print(f"spawn_cluster.py: --n {args.n} but {sc.source} has {sc.n} vehicles", file=sys.stderr)
         return 2
-    out = args.out or REPO / "runs" / f"cluster-{sc.name}-{args.flavor}"
-    out.mkdir(parents=True, exist_ok=True)
-    for old in out.glob("*.mcap"):
-        old.unlink()
+    gcs_out = ["127.0.0.1:14550"] if args.gcs_out is None else args.gcs_out
+    try:
+        gcs_addrs = [parse_address(a) for a in gcs_out if a != "none"]
+    except ValueError as err:
+        print(f"spawn_cluster.py: --gcs-out {err}", file=sys.stderr)
+        return 2
+    os.environ.setdefault("MAVLINK20", "1")
+    out, note = new_run_folder(args.out, REPO / "runs", f"cluster-{sc.name}-{args.flavor}",
+                               time.strftime("%Y%m%d-%H%M%S"))
+    if note:
+        print(f"spawn_cluster.py: {note}", file=sys.stderr)
     timeout_sim = args.timeout if args.timeout is not None else sc.duration_s + 60.0
     py = sys.executable
+    tty = sys.stdout.isatty()
+    stats_path = out / "emulator_stats.json" if emulator_has_stats_file(py) else None
     kids = Children()
-    progress = Progress(sc, args.base_port)
+    relay = GcsRelay(gcs_addrs)
+    progress = Progress(sc, relay.send_to_cluster)
     emu_cmd = [py, "-m", "sim_autopilot", "--scenario", str(sc.source), "--flavor", args.flavor,
-               "--speedup", str(args.speedup), "--base-port", str(args.base_port), "--origins", args.origins,
-               "--log", str(out / "emulator.mcap"), "--duration", str(timeout_sim + 30), *args.emulator_arg]
+               "--speedup", str(args.speedup), "--base-port", str(args.base_port), "--gcs-port", str(relay.port),
+               "--origins", args.origins, "--log", str(out / "emulator.mcap"), "--duration", str(timeout_sim + 30),
+               *(["--stats-file", str(stats_path)] if stats_path else []), *args.emulator_arg]
     node_common = ["--base-port", str(args.base_port), "--config", str(sc.source), *args.node_arg]
     if not args.no_arm:
         node_common.append("--arm")
     status = 1
     t_wall0 = time.monotonic()
+    signals = StopSignals(kids)
+
+    def wait_for_emulator(limit_s: float = 30.0) -> bool:
+        """Until the first vehicle HEARTBEAT reaches the GCS link (the emulator is up), or it exits."""
+        t_end = time.monotonic() + limit_s
+        while not progress.heartbeats and time.monotonic() < t_end:
+            if kids.procs["emulator"].poll() is not None:
+                return False
+            relay.poll(0.05, progress.feed)
+        return bool(progress.heartbeats)
+
     try:
         kids.start("emulator", emu_cmd, out / "emulator.log")
-        time.sleep(0.8)
-        if kids.procs["emulator"].poll() is not None and "--log" in emu_cmd:
+        if not wait_for_emulator() and kids.procs["emulator"].poll() is not None and "--log" in emu_cmd:
             # an emulator that cannot write its ground-truth log: fly without it (node logs only)
             print("spawn_cluster.py: the emulator failed with --log; running it without a ground-truth log "
-                  f"(see {out}/emulator.log)", file=sys.stderr)
+                  f"(see {out}/emulator-failed.log)", file=sys.stderr)
+            kids.procs.pop("emulator")._logfile.close()  # type: ignore[attr-defined]
             (out / "emulator.log").rename(out / "emulator-failed.log")
             i = emu_cmd.index("--log")
             del emu_cmd[i:i + 2]
             kids.start("emulator", emu_cmd, out / "emulator.log")
-            time.sleep(0.8)
+            wait_for_emulator()
+        where = ", ".join(f"{h}:{p}" for h, p in gcs_addrs) or "nowhere (--gcs-out none)"
+        print(f"spawn_cluster.py: emulator up ({sc.n} {args.flavor} vehicles); ground-station traffic forwarded to "
+              f"{where}; run folder {out}", flush=True)
         if args.single_process:
             kids.start("nodes", [py, "-m", "apf_guidance.node.cli", "--sysid", f"{sc.sysids[0]}-{sc.sysids[-1]}"
                                  if list(sc.sysids) == list(range(sc.sysids[0], sc.sysids[-1] + 1))
@@ -274,52 +431,83 @@ def main(argv: list[str] | None = None) -> int:
             for s in sc.sysids:
                 kids.start(f"node{s}", [py, "-m", "apf_guidance.node.cli", "--sysid", str(s), "--log",
                                         str(out / f"node_{s}.mcap"), *node_common], out / f"node_{s}.log")
-        last_print = 0.0
+        print(f"spawn_cluster.py: {len(kids.procs) - 1} guidance process(es) started", flush=True)
+        last_print = time.monotonic()
+        all_seen = False
         while True:
-            time.sleep(0.05)
-            progress.poll()
+            relay.poll(0.05, progress.feed)
+            progress.update()
             dead = [n for n, p in kids.procs.items() if p.poll() is not None]
             if dead:
                 print(f"\nspawn_cluster.py: {', '.join(dead)} exited early; see {out}/*.log", file=sys.stderr)
                 break
+            if not all_seen and len(progress.pos) == sc.n:
+                all_seen = True
+                print(("\n" if tty and not args.quiet else "")
+                      + f"spawn_cluster.py: all {sc.n} vehicles heard (positions on the ground-station link)",
+                      flush=True)
             if progress.done(args.hold):
                 status = 0
                 break
             if progress.t_s > timeout_sim or time.monotonic() - t_wall0 > timeout_sim / args.speedup + 60:
                 print(f"\nspawn_cluster.py: timeout after {progress.t_s:.1f} simulated s", file=sys.stderr)
                 break
-            if not args.quiet and time.monotonic() - last_print > 0.5:
-                last_print = time.monotonic()
-                print(f"\rt={progress.t_s:6.1f}s  seen {len(progress.pos)}/{sc.n}  at final slots "
-                      f"{progress.arrived()}/{sc.n}  min separation {progress.min_sep:5.2f} m   ",
-                      end="", flush=True)
-    except KeyboardInterrupt:
-        status = 130
-        print("\nspawn_cluster.py: interrupted; stopping", file=sys.stderr)
+            if not args.quiet:
+                now = time.monotonic()
+                if tty and now - last_print > 0.5:
+                    last_print = now
+                    print(f"\r{progress.line()}   ", end="", flush=True)
+                elif not tty and now - last_print > 5.0:
+                    last_print = now
+                    print(progress.line(), flush=True)
+    except Interrupted:
+        pass
     finally:
-        names = [n for n in kids.procs if n != "emulator"]
-        kids.stop(names)
+        signals.phase = "stopping"
+        kids.stop([n for n in kids.procs if n != "emulator"])
         if "emulator" in kids.procs:
             kids.stop(["emulator"])
-        progress.sock.close()
-    print(f"\nrun folder: {out}  ({time.monotonic() - t_wall0:.1f} s wall)")
+        relay.close()
+        signals.phase = "report"
+    try:
+        return report(out, sc, args, progress, signals.first, stats_path, time.monotonic() - t_wall0, status)
+    except Interrupted:
+        return run_report.signal_exit_status(signals.first or signal.SIGINT)
+
+
+def report(out: Path, sc, args, progress: Progress, interrupted: int | None, stats_path: Path | None,
+           wall_s: float, status: int) -> int:
+    """The summary: run folder, ground truth, the emulator's pace, the table, the verdict; then the figures."""
+    print(("\n" if sys.stdout.isatty() else "") + f"run folder: {out}  ({wall_s:.1f} s wall)")
     emu_log = (out / "emulator.log").read_text(errors="replace") if (out / "emulator.log").exists() else ""
     truth = [ln for ln in emu_log.splitlines() if ln.startswith("truth:")]
     if truth:
         print(truth[-1])
+    stats, why = read_stats(stats_path)
+    rt = run_report.realtime_verdict(stats, args.speedup, why)
+    print(rt.line)
+    ok: bool | None
     try:
-        table, ok = summarize_run(out, sc)
-        print(table)
+        s, no_goal = summarize_run(out, sc)
+        if no_goal:
+            print(f"note: the node(s) of sysid {no_goal} logged no goal: final_err_m is to the final slot")
+        print(run_report.vehicle_table(s))
+        ok = s.ok and len(s.vehicles) == sc.n
+        if len(s.vehicles) != sc.n:
+            print(f"note: {len(s.vehicles)} of {sc.n} vehicles in the logs")
+        totals = run_report.totals_line(s) + "; "
     except Exception as err:  # noqa: BLE001 - report, never hide the exit status
         print(f"spawn_cluster.py: cannot summarise the run ({type(err).__name__}: {err})", file=sys.stderr)
-        ok = False
+        ok, totals = False, ""
     if truth and not truth[-1].startswith("truth: 0 collisions"):
         ok = False
-    if not args.no_figures and ok is not None:
+    word, code = run_report.verdict(ok and status == 0, rt, interrupted)
+    print(f"{totals}result: {word}")
+    if rt.advice:
+        print(rt.advice)
+    if not args.no_figures and interrupted is None:
         subprocess.run([sys.executable, str(REPO / "tools" / "plot_run.py"), str(out)], cwd=REPO, check=False)
-    if status == 130:
-        return 130
-    return 0 if (status == 0 and ok) else 1
+    return code
 
 
 if __name__ == "__main__":
