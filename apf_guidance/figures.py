@@ -1,4 +1,5 @@
-"""The paper's figures from arrays: 3D trajectories and distance-over-time plots (matplotlib, Agg).
+"""The paper's figures from arrays: 3D trajectories (equal axes), a top view, distance-over-time plots
+(matplotlib, Agg).
 
 Inputs are NED metres (z down), as logged; plots are drawn in a right-handed east / north / altitude
 frame (altitude = -down) so "up" is up. Nothing here reads files or runs the simulation: callers pass
@@ -109,10 +110,93 @@ def trajectories_3d(pos_ned_m: np.ndarray, obstacles: ObstacleSet | None = None,
     ax.set_xlabel("east (m)")
     ax.set_ylabel("north (m)")
     ax.set_zlabel("altitude (m)")
+    _equal_axes_3d(ax, _extent(pos_ned_m, obstacles, threats_ned_m, goals_ned_m))
     ax.set_title(title)
     handles, _labels = ax.get_legend_handles_labels()
     if handles:
         ax.legend(loc="upper left", fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+def _extent(pos_ned_m: np.ndarray, obstacles: ObstacleSet | None, threats_ned_m: np.ndarray | None,
+            goals_ned_m: np.ndarray | None) -> np.ndarray:
+    """(2,3) lower and upper corners, east/north/altitude, of everything drawn (obstacles by their surface)."""
+    pts = [np.stack(_enu(pos_ned_m.reshape(-1, 3)), axis=1)]
+    if goals_ned_m is not None:
+        pts.append(np.stack(_enu(np.asarray(goals_ned_m, float).reshape(-1, 3)), axis=1))
+    if threats_ned_m is not None and threats_ned_m.size:
+        pts.append(np.stack(_enu(threats_ned_m.reshape(-1, 3)), axis=1))
+    if obstacles is not None:
+        sp = obstacles.spheres
+        for c, r in zip(sp.centres_m, sp.radii_m, strict=True):
+            e, n, a = _enu(np.asarray(c, float))
+            pts.append(np.array([[e - r, n - r, a - r], [e + r, n + r, a + r]]))
+        cy = obstacles.cylinders
+        for ne, r, top, bot in zip(cy.axes_ne_m, cy.radii_m, cy.tops_down_m, cy.bottoms_down_m, strict=True):
+            pts.append(np.array([[ne[1] - r, ne[0] - r, -bot], [ne[1] + r, ne[0] + r, -top]]))
+    allp = np.concatenate(pts)
+    allp = allp[np.all(np.isfinite(allp), axis=1)]
+    if not len(allp):
+        return np.array([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]])
+    return np.stack([allp.min(axis=0), allp.max(axis=0)])
+
+
+def _equal_axes_3d(ax, extent: np.ndarray, min_height_fraction: float = 0.25) -> None:
+    """One metre is as long on every axis (spheres look like spheres): limits around the data, a box
+    aspect proportional to them; a flat scene gets a taller altitude range rather than a squashed scale."""
+    lo, hi = extent[0].astype(float), extent[1].astype(float)
+    span = np.maximum(hi - lo, 1e-6)
+    horiz = max(span[0], span[1], 1.0)
+    span = np.maximum(span, [1.0, 1.0, min_height_fraction * horiz])
+    pad = 0.05 * span.max()
+    mid = 0.5 * (lo + hi)
+    lo, hi = mid - span / 2 - pad, mid + span / 2 + pad
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_zlim(lo[2], hi[2])
+    ax.set_box_aspect(tuple(hi - lo))
+
+
+def trajectories_top(t_s: np.ndarray, pos_ned_m: np.ndarray, obstacles: ObstacleSet | None = None,
+                     threats_ned_m: np.ndarray | None = None, goals_ned_m: np.ndarray | None = None,
+                     title: str = "UAV trajectories, top view", snapshots: int = 4) -> Figure:
+    """Top view (east right, north up, equal scale): paths, obstacles as their footprints, threat paths,
+    the final goals, and the formation at ``snapshots`` instants (start, evenly spaced, end), so a
+    rectangle-to-cross change reads at a glance."""
+    fig, ax = plt.subplots(figsize=(7.5, 7))
+    k, n, _ = pos_ned_m.shape
+    s = _stride(k)
+    cmap = plt.get_cmap("viridis" if n > 10 else "tab10")
+    for i in range(n):
+        colour = cmap(i / max(n - 1, 1)) if n > 10 else cmap(i % 10)
+        ax.plot(pos_ned_m[::s, i, 1], pos_ned_m[::s, i, 0], lw=0.8, color=colour, alpha=0.8)
+    if obstacles is not None:
+        for c, r in zip(obstacles.spheres.centres_m, obstacles.spheres.radii_m, strict=True):
+            ax.add_patch(plt.Circle((c[1], c[0]), r, color="grey", alpha=0.45))
+        for ne, r in zip(obstacles.cylinders.axes_ne_m, obstacles.cylinders.radii_m, strict=True):
+            ax.add_patch(plt.Circle((ne[1], ne[0]), r, color="dimgrey", alpha=0.45))
+    if threats_ned_m is not None:
+        for j in range(threats_ned_m.shape[1]):
+            ax.plot(threats_ned_m[::s, j, 1], threats_ned_m[::s, j, 0], "r--", lw=1.2,
+                    label="threat" if j == 0 else None)
+    markers = "osD^v<>p"
+    if k and snapshots > 0:
+        idx = np.unique(np.linspace(0, k - 1, max(2, snapshots)).round().astype(int))
+        for m, j in enumerate(idx):
+            p = pos_ned_m[j]
+            ok = np.all(np.isfinite(p), axis=1)
+            ax.scatter(p[ok, 1], p[ok, 0], s=22, marker=markers[m % len(markers)], facecolors="none",
+                       edgecolors=f"C{m % 10}", lw=1.1, label=f"formation at t = {t_s[j]:.0f} s")
+    if goals_ned_m is not None:
+        g = np.asarray(goals_ned_m).reshape(-1, 3)
+        ax.scatter(g[:, 1], g[:, 0], marker="x", color="green", s=22, label="final goal")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize=7)
     fig.tight_layout()
     return fig
 
@@ -161,14 +245,16 @@ def save_run_figures(out_dir: str | Path, t_s: np.ndarray, pos_ned_m: np.ndarray
                      name: str = "run", dpi: int = 110) -> list[Path]:
     """Write the run's figures as PNGs into ``out_dir`` and return their paths.
 
-    Always the 3D trajectories and the UAV-UAV nearest-neighbour distance (collision line: the body
-    size c); the UAV-obstacle and UAV-threat clearances (collision line c/2) when there are any.
+    Always the 3D trajectories (equal axes) and their top view with formation snapshots, and the UAV-UAV
+    nearest-neighbour distance (collision line: the body size c); the UAV-obstacle and UAV-threat clearances (collision line c/2) when there are any.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     figs: list[tuple[str, Figure]] = [
         ("trajectories_3d", trajectories_3d(pos_ned_m, obstacles, threats_ned_m, sysids, goals_ned_m,
-                                            title=f"{name}: trajectories"))]
+                                            title=f"{name}: trajectories")),
+        ("trajectories_top", trajectories_top(t_s, pos_ned_m, obstacles, threats_ned_m, goals_ned_m,
+                                              title=f"{name}: top view"))]
     if len(pos_ned_m[0]) > 1:
         figs.append(("uav_uav_distance", distance_over_time(
             t_s, uav_uav_distance(pos_ned_m), rho0_m=rho0_m, collision_m=body_size_m,

@@ -46,7 +46,7 @@ def test_save_run_figures_writes_nonempty_pngs(tmp_path, tiny_run):
     paths = figures.save_run_figures(tmp_path / "figs", t, pos, obstacles=obstacles, threats_ned_m=threats,
                                      threat_radii_m=np.array([0.5]), rho0_m=2.0, body_size_m=0.5,
                                      sysids=(1, 2, 3), goals_ned_m=pos[-1], name="tiny")
-    assert [p.name for p in paths] == ["trajectories_3d.png", "uav_uav_distance.png",
+    assert [p.name for p in paths] == ["trajectories_3d.png", "trajectories_top.png", "uav_uav_distance.png",
                                        "uav_obstacle_clearance.png", "uav_threat_clearance.png"]
     for p in paths:
         data = p.read_bytes()
@@ -59,7 +59,7 @@ def test_lone_uav_without_obstacles_gets_only_the_trajectory(tmp_path):
     pos[:, 0, 0] = t
     paths = figures.save_run_figures(tmp_path, t, pos, obstacles=None, threats_ned_m=None, threat_radii_m=None,
                                      rho0_m=2.0, body_size_m=0.5)
-    assert [p.name for p in paths] == ["trajectories_3d.png"]
+    assert [p.name for p in paths] == ["trajectories_3d.png", "trajectories_top.png"]
 
 
 def test_3d_plot_draws_altitude_up(tiny_run):
@@ -70,6 +70,29 @@ def test_3d_plot_draws_altitude_up(tiny_run):
     _x, _y, z = line.get_data_3d()
     np.testing.assert_allclose(z, 10.0)   # down -10 drawn as altitude +10
     assert ax.get_zlabel() == "altitude (m)"
+
+
+def test_3d_axes_are_equal_so_spheres_look_like_spheres(tiny_run):
+    _t, pos, threats, obstacles = tiny_run
+    ax = figures.trajectories_3d(pos, obstacles, threats).axes[0]
+    spans = np.array([np.ptp(ax.get_xlim()), np.ptp(ax.get_ylim()), np.ptp(ax.get_zlim())])
+    box = np.array(ax.get_box_aspect())
+    # metres per unit of box length are the same on all three axes
+    np.testing.assert_allclose(spans / box, (spans / box)[0], rtol=1e-6)
+    # the flat scene (everything at 10 m) still gets a readable altitude range, not a squashed scale
+    assert spans[2] >= 0.25 * max(spans[0], spans[1]) * 0.99
+    # everything drawn is inside the limits, the sphere's surface included
+    assert ax.get_xlim()[0] <= -3.0 and ax.get_xlim()[1] >= 4.0 + 1.0
+
+
+def test_top_view_has_equal_scale_and_formation_snapshots(tiny_run):
+    t, pos, threats, obstacles = tiny_run
+    fig = figures.trajectories_top(t, pos, obstacles, threats, goals_ned_m=pos[-1], snapshots=3)
+    ax = fig.axes[0]
+    assert ax.get_aspect() == 1.0
+    labels = [h.get_label() for h in ax.get_legend().legend_handles]
+    assert labels[-4:-1] == ["formation at t = 0 s", "formation at t = 5 s", "formation at t = 10 s"]
+    assert len(ax.patches) == 2                     # the sphere's and the cylinder's footprints
 
 
 def test_long_distance_series_keep_their_minimum():
