@@ -11,8 +11,10 @@ from __future__ import annotations
 import math
 import signal
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-from .metrics import RunSummary, VehicleSummary
+if TYPE_CHECKING:   # types only: the summary's words import no numpy
+    from .metrics import RunSummary, VehicleSummary
 
 EXIT_OK, EXIT_FAIL, EXIT_USAGE, EXIT_NOT_REAL_TIME = 0, 1, 2, 3
 COMPACT_ABOVE_N = 20      # more vehicles than this: totals and the worst rows instead of one row each

@@ -11,14 +11,13 @@ import argparse
 import sys
 from pathlib import Path
 
-import numpy as np
-
-from apf_guidance.params import ApfParams
+from apf_guidance.version import VersionAction
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description="Redraw the 3D trajectory and distance figures from a run log "
                                              "(a .mcap file, or a folder whose *.mcap files are merged).")
+    ap.add_argument("--version", action=VersionAction)
     ap.add_argument("run", type=Path, help="RUN.mcap, or RUN_DIR holding one or more .mcap logs")
     ap.add_argument("--out", type=Path, default=None,
                     help="folder for the PNGs (default: the run folder, or the .mcap file's folder)")
@@ -28,8 +27,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    import numpy as np
+
     from apf_guidance.figures import save_run_figures
     from apf_guidance.logging_mcap import read_run
+    from apf_guidance.params import ApfParams
 
     if not args.run.exists():
         print(f"plot_run.py: {args.run}: no such file or folder", file=sys.stderr)

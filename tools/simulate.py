@@ -11,13 +11,13 @@ import argparse
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import numpy as np
-
-from apf_guidance.metrics import format_table
 from apf_guidance.params import VARIANTS
-from apf_guidance.rollout import rollout, summarize_rollout
-from apf_guidance.scenario import Scenario, ScenarioError, load_scenario
+from apf_guidance.version import VersionAction
+
+if TYPE_CHECKING:   # numpy, scipy and the scenario loader are imported after parsing: --help stays fast
+    from apf_guidance.scenario import Scenario
 
 _PROGRESS_MIN_WORK = 200_000  # vehicle-steps above which a progress bar is shown
 
@@ -28,6 +28,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                     "print the per-UAV summary table, and write the MCAP run log and PNG figures.",
         epilog="Exit status: 0 all arrived without collision; 1 a UAV collided or did not arrive; "
                "2 the config or an override is invalid.")
+    ap.add_argument("--version", action=VersionAction)
     ap.add_argument("config", type=Path, help="scenario YAML file (e.g. configs/formation_change.yaml)")
     ap.add_argument("--variant", choices=VARIANTS, default=None,
                     help="repulsion variant: 'improved' (pseudo-exponential goal factor, the paper's method), "
@@ -46,6 +47,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def _figures(out: Path, sc: Scenario, log) -> list[Path]:
+    import numpy as np
+
     from apf_guidance.figures import save_run_figures
 
     p = sc.params
@@ -93,6 +96,8 @@ class _FigureJob:
 
 def _configure(args: argparse.Namespace) -> Scenario:
     """The scenario with the command-line overrides applied; ScenarioError if unusable."""
+    from apf_guidance.scenario import ScenarioError, load_scenario
+
     sc = load_scenario(args.config)
     changes: dict[str, object] = {}
     if args.variant is not None:
@@ -109,6 +114,8 @@ def _configure(args: argparse.Namespace) -> Scenario:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    from apf_guidance.scenario import ScenarioError
+
     try:
         sc = _configure(args)
     except ScenarioError as err:
@@ -118,6 +125,8 @@ def main(argv: list[str] | None = None) -> int:
     from tqdm import tqdm
 
     from apf_guidance.logging_mcap import write_rollout
+    from apf_guidance.metrics import format_table
+    from apf_guidance.rollout import rollout, summarize_rollout
 
     p = sc.params
     steps = int(round(sc.duration_s / p.dt_s))

@@ -29,18 +29,14 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "tools"))
 
-from gcs_relay import GcsRelay, parse_address  # noqa: E402
-
 from apf_guidance import run_report  # noqa: E402
-from apf_guidance.frames import GeoOrigin, geodetic_to_ned  # noqa: E402
-from apf_guidance.node.link import skip_frames  # noqa: E402
-from apf_guidance.scenario import ScenarioError, load_scenario  # noqa: E402
+from apf_guidance.version import VersionAction  # noqa: E402
+
+# numpy, pymavlink and the scenario loader (scipy) are imported after parsing: --help stays fast
 
 DEFAULT_BY_N = {9: "configs/formation_change.yaml", 100: "configs/hundred_uavs.yaml"}
 
@@ -48,6 +44,7 @@ DEFAULT_BY_N = {9: "configs/formation_change.yaml", 100: "configs/hundred_uavs.y
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ap.add_argument("--version", action=VersionAction)
     ap.add_argument("--n", type=int, default=None,
                     help="number of vehicles (must match the scenario; without --scenario: 9 flies "
                          "formation_change, 100 flies hundred_uavs)")
@@ -181,11 +178,16 @@ class Progress:
     def __init__(self, scenario, send) -> None:
         from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+        from apf_guidance.frames import GeoOrigin, geodetic_to_ned
+        from apf_guidance.node.link import skip_frames
+
+        self._to_ned, self._skip = geodetic_to_ned, skip_frames
+
         self.sc = scenario
         self.send = send                      # (bytes, addr) -> None, towards a vehicle
         self.home = GeoOrigin(scenario.home_lat_deg, scenario.home_lon_deg, scenario.home_alt_msl_m)
         self.final = scenario.formations[scenario.schedule[-1].formation]
-        self.pos: dict[int, np.ndarray] = {}
+        self.pos: dict = {}                   # sysid -> NED position (numpy)
         self.heartbeats: set[int] = set()
         self.t_s = 0.0
         self.min_sep = math.inf
@@ -208,7 +210,7 @@ class Progress:
 
     def feed(self, data: bytes, addr: tuple) -> None:
         # decode only what the progress view uses (GLOBAL_POSITION_INT, STATUSTEXT), found from the headers
-        data = skip_frames(data, frozenset(), frozenset(), PROGRESS_MSG_IDS)
+        data = self._skip(data, frozenset(), frozenset(), PROGRESS_MSG_IDS)
         if not data:
             return
         for m in self.mav.parse_buffer(data) or []:
@@ -216,7 +218,7 @@ class Progress:
             if mid == 33:
                 sid = m.get_srcSystem()
                 if sid in self.sc.sysids:
-                    self.pos[sid] = geodetic_to_ned(m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3, self.home)
+                    self.pos[sid] = self._to_ned(m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3, self.home)
                     self.t_s = max(self.t_s, m.time_boot_ms * 1e-3)
                 self._heard[sid] = time.monotonic()
             elif mid == 253:
@@ -229,6 +231,8 @@ class Progress:
                         self._ask_positions(sid, addr)
 
     def update(self) -> None:
+        import numpy as np
+
         if len(self.pos) >= 2:
             p = np.array(list(self.pos.values()))
             airborne = p[:, 2] < -0.5
@@ -239,6 +243,8 @@ class Progress:
                 self.min_sep = min(self.min_sep, float(d.min()))
 
     def arrived(self) -> int:
+        import numpy as np
+
         tol = self.sc.arrival_tolerance_m
         return sum(1 for k, s in enumerate(self.sc.sysids)
                    if s in self.pos and np.linalg.norm(self.pos[s] - self.final[k]) < tol)
@@ -259,6 +265,8 @@ class Progress:
 def summarize_run(out: Path, scenario):
     """The run's metrics from the run folder (ground truth + node goals), and the sysids whose node never
     logged a goal (measured against their final slot instead of a stand-in)."""
+    import numpy as np
+
     from apf_guidance.logging_mcap import read_run
     from apf_guidance.metrics import summarize
 
@@ -355,6 +363,9 @@ def read_stats(path: Path | None) -> tuple[object, str]:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    from gcs_relay import GcsRelay, parse_address
+
+    from apf_guidance.scenario import ScenarioError, load_scenario
     if args.scenario is None:
         n = args.n or 9
         if n not in DEFAULT_BY_N:

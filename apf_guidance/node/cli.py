@@ -23,6 +23,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from ..version import VersionAction
+
 DEFAULT_CONFIG = "configs/formation_change.yaml"
 LOG = logging.getLogger("apf_guidance.node")
 # pymavlink connection-string schemes (mavutil.mavlink_connection) that take HOST:PORT
@@ -105,26 +107,6 @@ def _check_port_text(url: str, port: str) -> None:
         raise ValueError(f"{url!r}: {port!r} is not a port number; give 1..65535")
 
 
-def _version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("apf-guidance")
-    except PackageNotFoundError:
-        return "unknown (not installed; pip install -e .)"
-
-
-class _VersionAction(argparse.Action):
-    """``--version``, with the package metadata read only when asked."""
-
-    def __init__(self, option_strings, dest, **kw) -> None:
-        super().__init__(option_strings, dest, nargs=0, help="print the version and exit")
-
-    def __call__(self, parser, namespace, values, option_string=None) -> None:
-        print(f"{parser.prog} {_version()}")
-        parser.exit()
-
-
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="apf-guidance",
@@ -134,7 +116,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "guidance.setpoint in the config). "
                     "Positions are local NED metres (z down).",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    ap.add_argument("--version", action=_VersionAction)
+    ap.add_argument("--version", action=VersionAction)
     ap.add_argument("--sysid", required=True,
                     help="MAVLink system id of the vehicle to guide (1..250); a range such as 1-100 or a "
                          "list 1,2,5 runs one node per sysid in this one process")
