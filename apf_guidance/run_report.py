@@ -133,6 +133,43 @@ def realtime_verdict(stats: object, speedup: float, why_none: str = "this emulat
     return RealTime(True, False, line, advice)
 
 
+STATUS_LINE_LAG_BOUND_S = 1.0   # without the stats file: behind by more than PX4's COM_OF_LOSS_T is not real time
+
+
+def realtime_from_status_line(line: str | None, speedup: float) -> RealTime | None:
+    """The verdict from the emulator's last periodic status line (``... setpoint_age_ms p50=5065 p99=9900
+    max=9990 lag_max_ms=26595 ...``), for an emulator without ``--stats-file``; None if the line has no lag.
+    Only the largest lag is known there, so the bound is coarse: STATUS_LINE_LAG_BOUND_S, the age at which
+    a real autopilot's offboard failsafe would already have fired."""
+    if not line:
+        return None
+    fields: dict[str, float] = {}
+    key = ""
+    for tok in line.split():
+        if "=" not in tok:
+            key = tok
+            continue
+        name, _, value = tok.partition("=")
+        try:
+            fields[f"{key}.{name}" if name in ("p50", "p99", "max") else name] = float(value)
+        except ValueError:
+            continue
+    if "lag_max_ms" not in fields:
+        return None
+    lag = fields["lag_max_ms"] / 1000.0
+    ages = ""
+    if "setpoint_age_ms.p50" in fields and "setpoint_age_ms.p99" in fields:
+        ages = (f"; setpoint age at the vehicle p50 {fields['setpoint_age_ms.p50']:.0f} ms, "
+                f"p99 {fields['setpoint_age_ms.p99']:.0f} ms")
+    text = (f"emulator lag: max {lag:.2f} s behind real time (from its status line: this emulator has no "
+            f"--stats-file; bound {STATUS_LINE_LAG_BOUND_S:g} s){ages}")
+    if lag <= STATUS_LINE_LAG_BOUND_S:
+        return RealTime(True, True, text)
+    slower = f"{speedup / 2:g}" if speedup > 0 else "0.5"
+    return RealTime(True, False, text, f"not real time: the emulator fell up to {lag:.1f} s behind; rerun with "
+                                       f"--speedup {slower} or fewer vehicles")
+
+
 def signal_exit_status(signum: int) -> int:
     """128 + the signal number, as a shell reports a process stopped by it (SIGINT 130, SIGTERM 143)."""
     return 128 + int(signum)

@@ -496,6 +496,9 @@ def report(out: Path, sc, args, progress: Progress, interrupted: int | None, sta
         print(truth[-1])
     stats, why = read_stats(stats_path)
     rt = run_report.realtime_verdict(stats, args.speedup, why)
+    if stats is None:      # an emulator without --stats-file: its last status line still tells the largest lag
+        status_lines = [ln for ln in emu_log.splitlines() if ln.startswith("sim_autopilot t=")]
+        rt = run_report.realtime_from_status_line(status_lines[-1] if status_lines else None, args.speedup) or rt
     print(rt.line)
     ok: bool | None
     try:

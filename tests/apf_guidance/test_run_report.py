@@ -83,3 +83,17 @@ def test_a_hundred_vehicles_get_totals_and_the_worst_rows():
     assert any(ln.strip().startswith("final_err_m") and "max    7.50" in ln for ln in lines)
     rows = lines[lines.index(rr.HEAD) + 1:]
     assert [int(r.split()[0]) for r in rows] == [77, 78, 42, 1, 2]
+
+
+def test_without_a_stats_file_the_status_line_gives_the_largest_lag():
+    behind = ("sim_autopilot t=110.9s vehicles=9 rx_msgs=9409 tx_datagrams=133319 setpoint_age_ms p50=5065 "
+              "p99=9900 max=9990 lag_max_ms=26595 dropped: none")
+    rt = rr.realtime_from_status_line(behind, speedup=1.0)
+    assert rt.known and not rt.real_time
+    assert rt.advice == "not real time: the emulator fell up to 26.6 s behind; rerun with --speedup 0.5 or fewer vehicles"
+    assert "p50 5065 ms, p99 9900 ms" in rt.line
+    fine = "sim_autopilot t=20.0s vehicles=3 rx_msgs=989 setpoint_age_ms p50=0 p99=10 max=10 lag_max_ms=25 dropped: none"
+    assert rr.realtime_from_status_line(fine, 1.0).real_time
+    assert rr.realtime_from_status_line("sim_autopilot t=0.2s vehicles=3 dropped: none", 1.0) is None
+    assert rr.realtime_from_status_line(None, 1.0) is None
+    assert rr.realtime_from_status_line("lag_max_ms=oops", 1.0) is None
