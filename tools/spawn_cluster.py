@@ -366,6 +366,7 @@ def main(argv: list[str] | None = None) -> int:
     from gcs_relay import GcsRelay, parse_address
 
     from apf_guidance.scenario import ScenarioError, load_scenario
+
     if args.scenario is None:
         n = args.n or 9
         if n not in DEFAULT_BY_N:
