@@ -163,11 +163,16 @@ def realtime_from_status_line(line: str | None, speedup: float) -> RealTime | No
                 f"p99 {fields['setpoint_age_ms.p99']:.0f} ms")
     text = (f"emulator lag: max {lag:.2f} s behind real time (from its status line: this emulator has no "
             f"--stats-file; bound {STATUS_LINE_LAG_BOUND_S:g} s){ages}")
-    if lag <= STATUS_LINE_LAG_BOUND_S:
-        return RealTime(True, True, text)
     slower = f"{speedup / 2:g}" if speedup > 0 else "0.5"
-    return RealTime(True, False, text, f"not real time: the emulator fell up to {lag:.1f} s behind; rerun with "
-                                       f"--speedup {slower} or fewer vehicles")
+    if lag > STATUS_LINE_LAG_BOUND_S:
+        return RealTime(True, False, text, f"not real time: the emulator fell up to {lag:.1f} s behind; rerun "
+                                           f"with --speedup {slower} or fewer vehicles")
+    age_p50_s = fields.get("setpoint_age_ms.p50", 0.0) / 1000.0
+    if age_p50_s > STATUS_LINE_LAG_BOUND_S:   # the emulator kept up, the nodes did not (queued telemetry)
+        return RealTime(True, False, text, f"not real time: half the setpoints reached the vehicles more than "
+                                           f"{age_p50_s:.1f} s late (the nodes fell behind); rerun with --speedup "
+                                           f"{slower} or fewer vehicles")
+    return RealTime(True, True, text)
 
 
 def signal_exit_status(signum: int) -> int:

@@ -381,6 +381,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.n is not None and args.n != sc.n:
         print(f"spawn_cluster.py: --n {args.n} but {sc.source} has {sc.n} vehicles", file=sys.stderr)
         return 2
+    if any(a.split("=")[0] == "--gcs-port" for a in args.emulator_arg):
+        print("spawn_cluster.py: --emulator-arg=--gcs-port would take the ground-station link from spawn_cluster "
+              "(its progress view and relay); give --gcs-out 127.0.0.1:PORT to have the traffic sent to PORT",
+              file=sys.stderr)
+        return 2
     gcs_out = ["127.0.0.1:14550"] if args.gcs_out is None else args.gcs_out
     try:
         gcs_addrs = [parse_address(a) for a in gcs_out if a != "none"]

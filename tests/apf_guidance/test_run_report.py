@@ -94,6 +94,11 @@ def test_without_a_stats_file_the_status_line_gives_the_largest_lag():
     assert "p50 5065 ms, p99 9900 ms" in rt.line
     fine = "sim_autopilot t=20.0s vehicles=3 rx_msgs=989 setpoint_age_ms p50=0 p99=10 max=10 lag_max_ms=25 dropped: none"
     assert rr.realtime_from_status_line(fine, 1.0).real_time
+    nodes_behind = "sim_autopilot t=110s setpoint_age_ms p50=3150 p99=9755 max=9990 lag_max_ms=840 dropped: none"
+    rt = rr.realtime_from_status_line(nodes_behind, 2.0)
+    assert not rt.real_time and rt.advice == ("not real time: half the setpoints reached the vehicles more than "
+                                              "3.1 s late (the nodes fell behind); rerun with --speedup 1 or fewer "
+                                              "vehicles")
     assert rr.realtime_from_status_line("sim_autopilot t=0.2s vehicles=3 dropped: none", 1.0) is None
     assert rr.realtime_from_status_line(None, 1.0) is None
     assert rr.realtime_from_status_line("lag_max_ms=oops", 1.0) is None

@@ -37,14 +37,14 @@ class Cluster:
         self.proc = subprocess.Popen(
             [sys.executable, str(REPO / "tools" / "spawn_cluster.py"), "--scenario", str(THREE), "--out", str(out),
              "--no-figures", "--base-port", str(free_base_port(8)), *args],
-            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO, start_new_session=True)
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, cwd=REPO, start_new_session=True)
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
 
     def _read(self) -> None:
-        for line in self.proc.stdout:
+        for raw in self.proc.stdout:          # bytes: a carriage return would survive (text mode translates it)
             with self._cond:
-                self.lines.append(line.rstrip("\n"))
+                self.lines.append(raw.decode(errors="replace").rstrip("\n"))
                 self._cond.notify_all()
         with self._cond:
             self._cond.notify_all()
@@ -101,6 +101,7 @@ def kill_children(out: Path) -> None:
 def _assert_interrupted(c: Cluster, rc: int, sig: signal.Signals) -> None:
     text = c.text()
     assert rc == 128 + sig, text[-3000:]
+    assert "\r" not in text, "piped output must be plain lines, not a \\r progress line"
     assert f"result: interrupted ({sig.name})" in text, text[-3000:]
     assert "result: FAIL" not in text and "Traceback" not in text, text[-3000:]
     assert children(c.out) == [], "children survived spawn_cluster"
@@ -160,6 +161,7 @@ def test_a_ground_station_beside_the_cluster_sees_every_vehicle_and_commands_one
             if ack is not None:
                 break
         assert ack is not None and ack.result == 0, ack
+        c.wait_line("seen 3/3", 30)                # a periodic progress line, as plain text when piped
         c.proc.send_signal(signal.SIGINT)
     finally:
         rc = c.finish()
