@@ -24,6 +24,7 @@ import json
 import math
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -73,6 +74,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--node-arg", action="append", default=[], help="extra argument for every node (repeatable)")
     ap.add_argument("--emulator-arg", action="append", default=[], help="extra argument for the emulator")
     ap.add_argument("--no-arm", action="store_true", help="do not pass --arm to the nodes (they will wait for a pilot)")
+    ap.add_argument("--live", nargs="?", type=int, const=8765, default=None, metavar="WSPORT",
+                    help="also run the live 3-D view (python3 -m apf_guidance.live, docs/live.md) on the cluster's "
+                         "ground-station traffic; open ws://127.0.0.1:WSPORT in Foxglove (default port 8765)")
     return ap.parse_args(argv)
 
 
@@ -361,6 +365,13 @@ def read_stats(path: Path | None) -> tuple[object, str]:
         return f"{type(err).__name__}: {err}", ""
 
 
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that the OS says is free now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     from gcs_relay import GcsRelay, parse_address
@@ -402,6 +413,12 @@ def main(argv: list[str] | None = None) -> int:
     tty = sys.stdout.isatty()
     stats_path = out / "emulator_stats.json" if emulator_has_stats_file(py) else None
     kids = Children()
+    live_cmd = None
+    if args.live is not None:   # the live view hears the cluster as one more ground station of the relay
+        live_port = free_udp_port()
+        gcs_addrs.append(("127.0.0.1", live_port))
+        live_cmd = [py, "-m", "apf_guidance.live", "--scenario", str(sc.source), "--connect",
+                    f"udpin:127.0.0.1:{live_port}", "--port", str(args.live)]
     relay = GcsRelay(gcs_addrs)
     progress = Progress(sc, relay.send_to_cluster)
     emu_cmd = [py, "-m", "sim_autopilot", "--scenario", str(sc.source), "--flavor", args.flavor,
@@ -425,6 +442,10 @@ def main(argv: list[str] | None = None) -> int:
         return bool(progress.heartbeats)
 
     try:
+        if live_cmd is not None:
+            kids.start("live", live_cmd, out / "live.log")
+            print(f"spawn_cluster.py: live view: open ws://127.0.0.1:{args.live} in Foxglove "
+                  f"(layout configs/foxglove/cluster_layout.json; log {out}/live.log)", flush=True)
         kids.start("emulator", emu_cmd, out / "emulator.log")
         if not wait_for_emulator() and kids.procs["emulator"].poll() is not None and "--log" in emu_cmd:
             # an emulator that cannot write its ground-truth log: fly without it (node logs only)
@@ -448,13 +469,18 @@ def main(argv: list[str] | None = None) -> int:
             for s in sc.sysids:
                 kids.start(f"node{s}", [py, "-m", "apf_guidance.node.cli", "--sysid", str(s), "--log",
                                         str(out / f"node_{s}.mcap"), *node_common], out / f"node_{s}.log")
-        print(f"spawn_cluster.py: {len(kids.procs) - 1} guidance process(es) started", flush=True)
+        n_nodes = len([n for n in kids.procs if n not in ("emulator", "live")])
+        print(f"spawn_cluster.py: {n_nodes} guidance process(es) started", flush=True)
         last_print = time.monotonic()
         all_seen = False
+        live_gone = False
         while True:
             relay.poll(0.05, progress.feed)
             progress.update()
-            dead = [n for n, p in kids.procs.items() if p.poll() is not None]
+            if "live" in kids.procs and kids.procs["live"].poll() is not None and not live_gone:
+                live_gone = True    # a viewer that died never stops the flight
+                print(f"\nspawn_cluster.py: the live view exited; see {out}/live.log", file=sys.stderr)
+            dead = [n for n, p in kids.procs.items() if p.poll() is not None and n != "live"]
             if dead:
                 print(f"\nspawn_cluster.py: {', '.join(dead)} exited early; see {out}/*.log", file=sys.stderr)
                 break

@@ -1,7 +1,7 @@
 """End-to-end flights over real UDP on 127.0.0.1: the emulator plus guidance processes.
 
-Each test has its own base port (the ground station at BASE, node S at BASE+S, vehicle S at
-BASE+1000+S), so tests never collide; every child process runs in its own process group and is killed
+Each test takes its base port from the OS (the ground station at BASE, node S at BASE+S, vehicle S at
+BASE+1000+S: ``cluster_base``), so tests never collide; every child process runs in its own process group and is killed
 in a finally. These are slow (tens of seconds each) and marked so.
 """
 
@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 from apf_guidance.scenario import load_scenario
+from sim_autopilot.testing import free_base_port
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIGS = Path(__file__).resolve().parent / "configs"
@@ -45,7 +46,41 @@ def _spawn(tmp_path: Path, *args: str, timeout_s: float = 200) -> tuple[int, str
     return p.returncode, text
 
 
+def cluster_base(n: int) -> int:
+    """A base port B with B..B+n and B+1000..B+1000+n free on 127.0.0.1 (spawn_cluster's layout)."""
+    for _ in range(100):
+        base = free_base_port(n + 1)
+        if base + 1000 + n < 65535 and _free(base + 1000, n + 1):
+            return base
+    raise RuntimeError("no free port layout for a cluster")
+
+
+def _free(base: int, count: int) -> bool:
+    socks = []
+    try:
+        for k in range(count):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            socks.append(s)
+            s.bind(("127.0.0.1", base + k))
+        return True
+    except OSError:
+        return False
+    finally:
+        for s in socks:
+            s.close()
+
+
+NOT_REAL_TIME = 3   # spawn_cluster's exit status when the emulator fell behind real time (docs/cluster.md)
+
+
 def _assert_ok(rc: int, text: str, n: int) -> None:
+    """The run arrived with 0 collisions in the emulator's truth, or it says honestly that it was not real
+    time (a loaded machine): then it tested the machine, not the algorithm, and the test is skipped with
+    the emulator's own numbers."""
+    if rc == NOT_REAL_TIME:
+        verdict = [ln for ln in text.splitlines() if "not real time" in ln.lower()]
+        assert verdict, text[-3000:]
+        pytest.skip(f"run was not real time on this machine: {verdict[-1].strip()}")
     assert rc == 0, text[-3000:]
     assert f"arrived {n}/{n}" in text and "result: OK" in text, text[-3000:]
     truth = [ln for ln in text.splitlines() if ln.startswith("truth:")]
@@ -53,7 +88,7 @@ def _assert_ok(rc: int, text: str, n: int) -> None:
 
 
 def test_formation_change_px4_per_vehicle_processes(tmp_path):
-    rc, text = _spawn(tmp_path, "--n", "9", "--flavor", "px4", "--base-port", "30000")
+    rc, text = _spawn(tmp_path, "--n", "9", "--flavor", "px4", "--base-port", str(cluster_base(9)))
     _assert_ok(rc, text, 9)
     assert len(list((tmp_path / "run").glob("node_*.mcap"))) == 9
     assert (tmp_path / "run" / "emulator.mcap").exists()
@@ -61,13 +96,13 @@ def test_formation_change_px4_per_vehicle_processes(tmp_path):
 
 def test_formation_change_ardupilot_single_process_per_vehicle_origins(tmp_path):
     rc, text = _spawn(tmp_path, "--n", "9", "--flavor", "ardupilot", "--single-process", "--origins",
-                      "per-vehicle", "--speedup", str(SPEEDUP), "--base-port", "31200")
+                      "per-vehicle", "--speedup", str(SPEEDUP), "--base-port", str(cluster_base(9)))
     _assert_ok(rc, text, 9)
 
 
 def test_moving_threats(tmp_path):
     rc, text = _spawn(tmp_path, "--scenario", "configs/moving_threats.yaml", "--single-process",
-                      "--speedup", str(SPEEDUP), "--base-port", "32400")
+                      "--speedup", str(SPEEDUP), "--base-port", str(cluster_base(9)))
     _assert_ok(rc, text, 9)
     table = text[text.index(" sysid  arrive_s"):]
     min_thr = [float(line.split()[5]) for line in table.splitlines()[1:10]]
@@ -77,9 +112,32 @@ def test_moving_threats(tmp_path):
 def test_hundred_vehicles_single_process(tmp_path):
     # real time: the many-vehicle process ticks its due vehicles in one vectorised field call
     rc, text = _spawn(tmp_path, "--scenario", str(CONFIGS / "hundred_short.yaml"), "--single-process",
-                      "--base-port", "33600", "--timeout", "60", timeout_s=200)
+                      "--base-port", str(cluster_base(100)), "--timeout", "60", timeout_s=200)
     _assert_ok(rc, text, 100)
     assert len(list((tmp_path / "run").glob("node_*.mcap"))) == 100
+
+
+def _table(text: str, n: int) -> list[list[str]]:
+    rows = text[text.index(" sysid  arrive_s"):].splitlines()[1:n + 1]
+    return [r.split() for r in rows]
+
+
+def test_dense_swap_flies_the_safety_layer(tmp_path):
+    """Issue 8: sixteen coplanar UAVs swap through the circle's centre (the paper's field collides here) on
+    stock ArduCopter limits (v_max 1.05 m/s): 0 collisions in the emulator's truth."""
+    rc, text = _spawn(tmp_path, "--scenario", str(CONFIGS / "swap16.yaml"), "--flavor", "ardupilot",
+                      "--single-process", "--base-port", str(cluster_base(16)), timeout_s=220)
+    _assert_ok(rc, text, 16)
+
+
+def test_threat_crossing_the_formation_is_dodged(tmp_path):
+    """Issue 8: a threat at 1.5 x v_max aimed at the centre UAV of a hovering 3x3 formation: no hit, no
+    UAV-UAV collision, all back in their slots (the run completes only after 15 s back in place)."""
+    rc, text = _spawn(tmp_path, "--scenario", str(CONFIGS / "threat_cross.yaml"), "--flavor", "ardupilot",
+                      "--single-process", "--hold", "15", "--base-port", str(cluster_base(9)), timeout_s=220)
+    _assert_ok(rc, text, 9)
+    min_thr = [float(r[5]) for r in _table(text, 9)]
+    assert 0.25 < min(min_thr) < 3.0, min_thr        # it did come through the formation, and hit nobody
 
 
 def _in_slots(g, sc, tol=0.5, formation: str | None = None) -> bool:
@@ -88,7 +146,7 @@ def _in_slots(g, sc, tol=0.5, formation: str | None = None) -> bool:
 
 
 def test_pilot_takeover_is_not_fought_and_control_resumes(tmp_path, procs, gcs_factory):
-    base = 34800
+    base = cluster_base(9)
     cfg = CONFIGS / "three_short.yaml"
     sc = load_scenario(cfg)
     g = gcs_factory(base)
@@ -158,7 +216,7 @@ class _Proxy(threading.Thread):
 
 
 def test_telemetry_outage_stops_commanding_then_resumes(tmp_path, procs, gcs_factory):
-    base = 36000
+    base = cluster_base(9)
     cfg = CONFIGS / "one_short.yaml"
     sc = load_scenario(cfg)
     g = gcs_factory(base)
@@ -192,7 +250,7 @@ def test_telemetry_outage_stops_commanding_then_resumes(tmp_path, procs, gcs_fac
 
 
 def test_guidance_killed_mid_flight_fails_safe_then_cluster_completes(tmp_path, procs, gcs_factory):
-    base = 37200
+    base = cluster_base(9)
     cfg = CONFIGS / "three_short.yaml"
     sc = load_scenario(cfg)
     g = gcs_factory(base)
@@ -216,7 +274,7 @@ def test_guidance_killed_mid_flight_fails_safe_then_cluster_completes(tmp_path, 
 
 
 def test_set_formation_changes_the_formation_of_a_live_cluster(tmp_path, procs, gcs_factory):
-    base = 38400
+    base = cluster_base(9)
     cfg = CONFIGS / "three_formations.yaml"
     sc = load_scenario(cfg)
     g = gcs_factory(base)

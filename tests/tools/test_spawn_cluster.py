@@ -209,3 +209,50 @@ def test_each_run_gets_its_own_folder_and_an_explicit_out_is_moved_aside(tmp_pat
     moved = [p for p in tmp_path.iterdir() if p.name.startswith("mine-")]
     assert len(moved) == 1 and (moved[0] / "emulator.mcap").read_text() == "previous run"
     assert str(moved[0]) in note
+
+
+def _live_test_module():
+    """tests/apf_guidance/test_live.py's Foxglove WebSocket client (a test module: loaded by path)."""
+    import importlib.util
+
+    path = REPO / "tests" / "apf_guidance" / "test_live.py"
+    spec = importlib.util.spec_from_file_location("live_client_for_spawn_cluster", path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_live_view_beside_the_cluster_shows_every_vehicle(tmp_path):
+    """``--live PORT``: the live view hears the cluster as one more ground station of the relay; a Foxglove
+    WebSocket client sees every vehicle of the run, and the view stops with the run."""
+    pytest.importorskip("websockets")
+    import asyncio
+
+    live = _live_test_module()
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        ws_port = s.getsockname()[1]
+    c = Cluster(tmp_path / "run", "--gcs-out", "none", "--live", str(ws_port))
+    try:
+        c.wait_line("live view: open ws://")
+        c.wait_line("all 3 vehicles heard")
+
+        async def watch() -> dict:
+            ws = await live._client(ws_port)
+            try:
+                fc = live.FoxgloveClient(ws)
+                await fc.pump(lambda f: len(live._vehicles(f)) == 3, 60)
+                return live._vehicles(fc)
+            finally:
+                await ws.close()
+
+        seen = asyncio.run(watch())
+        assert sorted(seen) == [1, 2, 3]
+        c.proc.send_signal(signal.SIGINT)
+        c.finish()
+    finally:
+        if c.proc.poll() is None:
+            c.proc.kill()
+        kill_children(c.out)
+    assert children(c.out) == []
