@@ -15,6 +15,8 @@ Per variant: success (everyone arrives, no collision), collisions, min UAV-UAV s
 and threat clearance, mean time a UAV spends with its nearest neighbour inside rho0.
 
     python tools/bench_random.py --seed 1 --count 200      # about three minutes on 2 cores
+    python tools/bench_random.py --count 2000 --results runs/random_2000.jsonl   # resumable
+    python tools/bench_random.py --scheduler tcp://HOST:8786 --count 2000        # on a Dask cluster
     python tools/bench_random.py --seed 1 --count 200 --goal-factor-on-threats   # the paper's reading
 """
 
@@ -22,12 +24,12 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
-import time
-from multiprocessing import Pool
 
 import numpy as np
 
+from apf_guidance import sweep
 from apf_guidance.rollout import rollout, summarize_rollout
 from apf_guidance.scenario import parse_scenario
 
@@ -155,9 +157,19 @@ def scenario_dict(seed: int, index: int, variant: str, extra_params: dict | None
     }
 
 
-def run_one(job: tuple[int, int, str, bool]) -> dict:
-    seed, index, variant, factor_on_threats = job
+def make_jobs(seed: int, count: int, factor_on_threats: bool = False, duration_s: float | None = None) -> list[tuple]:
+    """The benchmark's jobs, scenario-major: (seed, index, variant, goal_factor_on_threats, duration_s),
+    ``duration_s`` None for each family's own horizon (shorter only in tests)."""
+    return [(seed, i, v, factor_on_threats, duration_s) for i in range(count) for v in VARIANTS]
+
+
+def run_one(job: tuple) -> dict:
+    """One (scenario, variant): roll it out, summarise it; pure, so any executor gives the same row."""
+    seed, index, variant, factor_on_threats = job[:4]
+    duration_s = job[4] if len(job) > 4 else None
     family, data = scenario_dict(seed, index, variant, {"goal_factor_on_threats": factor_on_threats})
+    if duration_s is not None:
+        data["run"]["duration_s"] = duration_s
     sc = parse_scenario(data, data["name"])
     s = summarize_rollout(rollout(sc))
     return {"seed": seed, "index": index, "family": family, "variant": variant, "n": sc.n, "ok": s.ok,
@@ -192,20 +204,22 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--count", type=int, default=200)
-    ap.add_argument("--processes", type=int, default=2)
     ap.add_argument("--goal-factor-on-threats", action="store_true",
                     help="apply P (or G) to moving threats too (the paper's reading; default: full threat "
                          "repulsion, the project's default goal_factor_on_threats=false)")
+    ap.add_argument("--duration-s", type=float, help="cut every scenario's horizon to this (quick checks only: "
+                                                    "the published numbers use each family's own)")
     ap.add_argument("--list-failures", action="store_true", help="print (index, family) of each improved failure")
+    sweep.add_arguments(ap)
     args = ap.parse_args(argv)
     factor_on_threats = args.goal_factor_on_threats
-    jobs = [(args.seed, i, v, factor_on_threats) for i in range(args.count) for v in VARIANTS]
-    t0 = time.perf_counter()
-    with Pool(args.processes) as pool:
-        rows = pool.map(run_one, jobs, chunksize=4)
+    spec = sweep.spec_from_args(args)
+    outcome = sweep.run_sweep(run_one, make_jobs(args.seed, args.count, factor_on_threats, args.duration_s), spec, args.results,
+                              desc="bench_random")
+    rows = outcome.rows
     print(f"randomised benchmark: seed {args.seed}, {args.count} scenarios x {len(VARIANTS)} variants "
-          f"(default params, goal_factor_on_threats={factor_on_threats}), {time.perf_counter() - t0:.0f} s wall, "
-          f"{args.processes} processes")
+          f"(default params, goal_factor_on_threats={factor_on_threats}); {sweep.describe(outcome, spec)}; "
+          f"load average {' '.join(f'{x:.1f}' for x in os.getloadavg())}")
     print(table(rows))
     if args.list_failures:
         for r in rows:
