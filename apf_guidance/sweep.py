@@ -217,6 +217,10 @@ class Sweep:
                     arrived(key, fn(job))
             else:
                 self._run_dask(fn, todo, arrived)
+        except KeyboardInterrupt:
+            kept = f"; {len(rows)} results are in {results_path}: rerun the same command to resume" \
+                if results_path is not None else " (no --results file: nothing kept)"
+            raise SystemExit(f"interrupted after {len(rows) - reused} new results{kept}") from None
         finally:
             bar.close()
             if out is not None:

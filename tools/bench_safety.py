@@ -20,11 +20,13 @@ m/s^2) and a realistic airframe (``--real-a-max``, default 4 m/s^2), v_max 2 m/s
 
 Columns: runs, success (all arrived, no collision; threat families: also back in 10 s), collisions (pairs +
 obstacle + threat), min UAV-UAV separation, min obstacle / threat clearance, last arrival / straight-line
-time at v_max (worst run), layer infeasible steps. Process pool (the per-case function is pure and
-picklable).
+time at v_max (worst run), layer infeasible steps. Runs on apf_guidance/sweep.py (the per-case function
+is pure and picklable): a local Dask cluster by default, ``--serial``, or ``--scheduler tcp://HOST:8786``;
+``--results FILE.jsonl`` keeps every row as it arrives and resumes an interrupted run.
 
     python tools/bench_safety.py                        # the full table (tens of minutes on 2 cores)
     python tools/bench_safety.py --quick                # small counts, for development
+    python tools/bench_safety.py --results runs/safety.jsonl   # resumable: rerun the same line after a stop
     python tools/bench_safety.py --families swap16 threat1.5_aimed --methods safe paper
     python tools/bench_safety.py --step-timing          # field vs field + safety per tick, N = 1..1000
     python tools/bench_safety.py --solver-timing        # the layer's QP vs Clarabel and OSQP
@@ -37,14 +39,15 @@ import math
 import sys
 import time
 from functools import partial
-from multiprocessing import Pool
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import bench_random  # noqa: E402
 from bench_random import scenario_dict as random_scenario_dict  # noqa: E402
 
+from apf_guidance import sweep  # noqa: E402
 from apf_guidance.limits import limit_acceleration  # noqa: E402
 from apf_guidance.metrics import arrival_time  # noqa: E402
 from apf_guidance.rollout import rollout, summarize_rollout  # noqa: E402
@@ -368,7 +371,6 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--random-count", type=int, default=25, help="scenarios per bench_random family")
-    ap.add_argument("--processes", type=int, default=2)
     ap.add_argument("--families", nargs="+")
     ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
     ap.add_argument("--real-a-max", type=float, default=4.0, help="the realistic airframe's a_max, m/s^2")
@@ -376,6 +378,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="small: swaps up to 24, 4 random per family")
     ap.add_argument("--solver-timing", action="store_true", help="only compare the QP solvers and exit")
     ap.add_argument("--step-timing", action="store_true", help="only time field vs field + safety and exit")
+    sweep.add_arguments(ap)
     args = ap.parse_args(argv)
     if args.solver_timing or args.step_timing:
         print(solver_timing() if args.solver_timing else step_timing())
@@ -400,13 +403,14 @@ def main(argv: list[str] | None = None) -> int:
             for a_max in limits:
                 jobs += [(fam, method, a_max, args.seed, i) for i in range(count)]
     jobs.sort(key=lambda j: -(int(j[0][4:].split("_")[0]) if j[0].startswith("swap") else 10))  # big first
-    t0 = time.perf_counter()
-    with Pool(args.processes) as pool:
-        rows = pool.map(run_case, jobs, chunksize=1)
+    spec = sweep.spec_from_args(args)
+    # bench_random is imported from tools/, which a remote worker does not have: ship it by value
+    outcome = sweep.run_sweep(run_case, jobs, spec, args.results, desc="bench_safety", by_value=[bench_random])
+    rows = outcome.rows
     order = {f: k for k, f in enumerate(fams)}
     rows.sort(key=lambda r: (order[r["family"]], -r["a_max"], args.methods.index(r["method"]), r["index"]))
-    print(f"safety benchmark: seed {args.seed}, {len(jobs)} runs, {time.perf_counter() - t0:.0f} s wall, "
-          f"{args.processes} processes; v_max 2 m/s; a_max {limits} m/s^2")
+    print(f"safety benchmark: seed {args.seed}, {sweep.describe(outcome, spec)}; v_max 2 m/s; "
+          f"a_max {limits} m/s^2")
     print(table(rows))
     return 0
 

@@ -14,6 +14,7 @@ Two measurements, printed as tables (docs/science.md quotes them):
     python tools/sweep_beta.py                  # both tables (about two minutes on 2 cores)
     python tools/sweep_beta.py --skip-scenarios # only the goal-in-zone table
     python tools/sweep_beta.py --gains          # instead: the K_u and K_fri sweep on the five scenarios
+    python tools/sweep_beta.py --serial         # in this process; --scheduler tcp://HOST:8786 for a cluster
 """
 
 from __future__ import annotations
@@ -22,11 +23,11 @@ import argparse
 import math
 import sys
 from dataclasses import dataclass
-from multiprocessing import Pool
 from pathlib import Path
 
 import numpy as np
 
+from apf_guidance import sweep
 from apf_guidance.rollout import rollout, summarize_rollout
 from apf_guidance.scenario import load_scenario, parse_scenario
 
@@ -96,7 +97,8 @@ def run_case(case: Case) -> dict:
     """Roll the case out; the row of the goal-in-zone table."""
     sc = parse_scenario(goal_in_zone_dict(case.clearance_m, case.approach, case_params(case)), case.label)
     v = summarize_rollout(rollout(sc)).vehicles[0]
-    return {"case": case, "arrived": v.arrival_time_s is not None, "final_error_m": v.final_error_m,
+    return {"label": case.label, "clearance_m": case.clearance_m, "approach": case.approach,
+            "arrived": v.arrival_time_s is not None, "final_error_m": v.final_error_m,
             "min_clearance_m": v.min_obstacle_clearance_m, "arrival_s": v.arrival_time_s,
             "collided": v.collided}
 
@@ -162,8 +164,8 @@ def _f(x: float | None, fmt: str = "5.2f") -> str:
 def zone_table(rows: list[dict]) -> str:
     """One line per variant setting, columns per (clearance, approach): 'Y/N err clr t'."""
     geoms = [(g, a) for g in CLEARANCES for a in APPROACHES]
-    by = {(r["case"].label, r["case"].clearance_m, r["case"].approach): r for r in rows}
-    labels = list(dict.fromkeys(r["case"].label for r in rows))
+    by = {(r["label"], r["clearance_m"], r["approach"]): r for r in rows}
+    labels = list(dict.fromkeys(r["label"] for r in rows))
     out = ["Goal inside an influence zone: per geometry 'arrived final_err_m min_clear_m arrive_s'",
            "(goal clearance g to a 1 m sphere, rho0 = 2 m, arrival tolerance 0.3 m, 40 s run)", ""]
     head = f"{'setting':22s}" + "".join(f" | g={g:g} {a:6s}           " for g, a in geoms)
@@ -208,24 +210,30 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--skip-scenarios", action="store_true", help="only the goal-in-zone table")
     ap.add_argument("--gains", action="store_true", help="only the K_u / K_fri sweep")
-    ap.add_argument("--processes", type=int, default=2)
+    sweep.add_arguments(ap)
     args = ap.parse_args(argv)
-    if args.gains:
-        crit = 2.0 * math.sqrt(10.0)
-        jobs = [(c, "k_u", k) for k in K_U for c in GAIN_CONFIGS]
-        jobs += [(c, "k_fri", f * crit) for f in K_FRI_FACTORS for c in GAIN_CONFIGS]
-        with Pool(args.processes) as pool:
-            print(gains_table(pool.map(run_gain, jobs, chunksize=1)))
-        return 0
-    with Pool(args.processes) as pool:
-        rows = pool.map(run_case, all_cases(), chunksize=4)
-        print(zone_table(rows))
+    spec = sweep.spec_from_args(args)
+    # one results file holds all three sweeps: keys name the function as well as the job
+    with sweep.Sweep(spec) as runner:
+        if args.gains:
+            crit = 2.0 * math.sqrt(10.0)
+            jobs = [(c, "k_u", k) for k in K_U for c in GAIN_CONFIGS]
+            jobs += [(c, "k_fri", f * crit) for f in K_FRI_FACTORS for c in GAIN_CONFIGS]
+            out = runner.run(run_gain, jobs, args.results, desc="gains")
+            print(f"gain sweep: {sweep.describe(out, spec)}")
+            print(gains_table(out.rows))
+            return 0
+        out = runner.run(run_case, all_cases(), args.results, desc="goal in zone")
+        print(f"goal-in-zone sweep: {sweep.describe(out, spec)}")
+        print(zone_table(out.rows))
         if not args.skip_scenarios:
             jobs = [(c, "traditional", 0.0) for c in SAFETY_CONFIGS]
             jobs += [(c, "improved", b) for b in BETAS for c in SAFETY_CONFIGS]
             jobs += [(c, "gaussian", r) for r in GAUSS_R for c in SAFETY_CONFIGS]
+            out = runner.run(run_safety, jobs, args.results, desc="paper scenarios")
             print()
-            print(safety_table(pool.map(run_safety, jobs, chunksize=1)))
+            print(f"paper-scenario sweep: {sweep.describe(out, spec)}")
+            print(safety_table(out.rows))
     return 0
 
 

@@ -172,3 +172,21 @@ def test_tool_cli_serial_writes_and_resumes(tmp_path, capsys):
     second = capsys.readouterr().out
     assert "3 jobs (0 computed, 3 read back from the results file)" in second
     assert first.split("\n", 1)[1] == second.split("\n", 1)[1]     # the same table
+
+
+def half(job: int) -> dict:
+    return {"job": job, "half": job / 2}
+
+
+def test_ctrl_c_keeps_the_rows_and_says_how_to_resume(tmp_path):
+    path = tmp_path / "r.jsonl"
+
+    def ctrl_c_at_three(job, row):
+        if job == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(SystemExit, match=r"interrupted after 3 new results; 3 results are in .*r\.jsonl: rerun"):
+        sweep.Sweep(sweep.ExecutorSpec("serial")).run(half, list(range(6)), path, on_result=ctrl_c_at_three)
+    out = sweep.run_sweep(half, list(range(6)), sweep.ExecutorSpec("serial"), path)
+    assert (out.reused, out.computed) == (3, 3)
+    assert out.rows == [{"job": k, "half": k / 2} for k in range(6)]
