@@ -62,12 +62,16 @@ class ExecutorSpec:
 
 @dataclass(frozen=True)
 class SweepOutcome:
-    """Rows in job order; how many were computed now and how many were read back from the results file."""
+    """Rows in job order; how many were computed now and how many were read back from the results file;
+    wall time and the CPU time the executor's processes spent (this process for serial, the workers for
+    Dask), which on a shared machine says more than the wall time."""
 
     rows: list[dict]
     computed: int
     reused: int
     wall_s: float
+    cpu_s: float
+    start_s: float = 0.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -152,6 +156,7 @@ class Sweep:
         self._by_value = tuple(by_value)
         self._cluster = None
         self.client = None
+        self.start_s = 0.0          # how long the cluster took to come up (or to connect)
 
     def __enter__(self) -> Sweep:
         if self.spec.kind == "serial":
@@ -164,12 +169,14 @@ class Sweep:
 
         for m in self._by_value:
             cloudpickle.register_pickle_by_value(m)
+        t0 = time.perf_counter()
         if self.spec.kind == "local":
             self._cluster = LocalCluster(n_workers=self.spec.workers, threads_per_worker=1, processes=True,
                                          host="127.0.0.1", dashboard_address=None)
             self.client = Client(self._cluster)
         else:
             self.client = Client(self.spec.address)
+        self.start_s = time.perf_counter() - t0
         return self
 
     def __exit__(self, *exc) -> None:
@@ -188,7 +195,7 @@ class Sweep:
         """
         from tqdm import tqdm
 
-        t0 = time.perf_counter()
+        t0, cpu0 = time.perf_counter(), self._cpu_s()
         keys = [job_key(fn, j) for j in jobs]
         done = read_results(results_path) if results_path is not None else {}
         rows: dict[str, dict] = {k: done[k] for k in keys if k in done}
@@ -225,7 +232,15 @@ class Sweep:
             bar.close()
             if out is not None:
                 out.close()
-        return SweepOutcome([rows[k] for k in keys], len(todo), reused, time.perf_counter() - t0)
+        wall = time.perf_counter() - t0
+        return SweepOutcome([rows[k] for k in keys], len(todo), reused, wall, self._cpu_s() - cpu0)
+
+    def _cpu_s(self) -> float:
+        """CPU seconds used so far by the processes that run the jobs (a worker restarted in between
+        starts again from zero, so this is then a lower bound)."""
+        if self.client is None:
+            return time.process_time()
+        return float(sum(self.client.run(time.process_time).values()))
 
     def _run_dask(self, fn: Callable, todo: dict[str, Any], arrived: Callable[[str, dict], None]) -> None:
         from dask.distributed import as_completed
@@ -246,13 +261,14 @@ def run_sweep(fn: Callable[[Any], dict], jobs: Sequence[Any], spec: ExecutorSpec
               results_path: Path | None = None, desc: str = "", by_value: Iterable[ModuleType] = ()) -> SweepOutcome:
     """One sweep on a fresh executor (see ``Sweep`` to run several on one cluster)."""
     with Sweep(spec, by_value) as sweep:
-        return sweep.run(fn, jobs, results_path, desc)
+        return dataclasses.replace(sweep.run(fn, jobs, results_path, desc), start_s=sweep.start_s)
 
 
 def describe(outcome: SweepOutcome, spec: ExecutorSpec) -> str:
     """One line for a tool's header: jobs, how many were resumed, wall time, executor."""
     n = len(outcome.rows)
     resumed = f", {outcome.reused} read back from the results file" if outcome.reused else ""
-    per = outcome.wall_s / outcome.computed if outcome.computed else math.nan
-    return (f"{n} jobs ({outcome.computed} computed{resumed}) in {outcome.wall_s:.1f} s wall "
-            f"({per:.2f} s per computed job) on {spec.label}")
+    per = outcome.cpu_s / outcome.computed if outcome.computed else math.nan
+    start = f" (+ {outcome.start_s:.1f} s to start the cluster)" if outcome.start_s else ""
+    return (f"{n} jobs ({outcome.computed} computed{resumed}) in {outcome.wall_s:.1f} s wall{start}, "
+            f"{outcome.cpu_s:.1f} s CPU ({per:.2f} s CPU per computed job) on {spec.label}")

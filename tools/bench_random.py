@@ -157,17 +157,21 @@ def scenario_dict(seed: int, index: int, variant: str, extra_params: dict | None
     }
 
 
-def make_jobs(seed: int, count: int, factor_on_threats: bool = False, duration_s: float | None = None) -> list[tuple]:
-    """The benchmark's jobs, scenario-major: (seed, index, variant, goal_factor_on_threats, duration_s),
-    ``duration_s`` None for each family's own horizon (shorter only in tests)."""
-    return [(seed, i, v, factor_on_threats, duration_s) for i in range(count) for v in VARIANTS]
+def make_jobs(seed: int, count: int, factor_on_threats: bool = False, duration_s: float | None = None,
+              method: str = "paper") -> list[tuple]:
+    """The benchmark's jobs, scenario-major: (seed, index, variant, goal_factor_on_threats, duration_s,
+    method), ``duration_s`` None for each family's own horizon (shorter only in tests). The method is
+    named: a scenario that omits it flies ``safe``, and this benchmark compares the paper's APF variants."""
+    return [(seed, i, v, factor_on_threats, duration_s, method) for i in range(count) for v in VARIANTS]
 
 
 def run_one(job: tuple) -> dict:
     """One (scenario, variant): roll it out, summarise it; pure, so any executor gives the same row."""
     seed, index, variant, factor_on_threats = job[:4]
     duration_s = job[4] if len(job) > 4 else None
-    family, data = scenario_dict(seed, index, variant, {"goal_factor_on_threats": factor_on_threats})
+    method = job[5] if len(job) > 5 else "paper"
+    family, data = scenario_dict(seed, index, variant, {"goal_factor_on_threats": factor_on_threats,
+                                                        "method": method})
     if duration_s is not None:
         data["run"]["duration_s"] = duration_s
     sc = parse_scenario(data, data["name"])
@@ -207,6 +211,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--goal-factor-on-threats", action="store_true",
                     help="apply P (or G) to moving threats too (the paper's reading; default: full threat "
                          "repulsion, the project's default goal_factor_on_threats=false)")
+    ap.add_argument("--method", choices=("paper", "safe"), default="paper",
+                    help="paper: the APF variants alone, as the paper and the published table (default); safe: "
+                         "each variant under the safety layer and geodesic attraction")
     ap.add_argument("--duration-s", type=float, help="cut every scenario's horizon to this (quick checks only: "
                                                     "the published numbers use each family's own)")
     ap.add_argument("--list-failures", action="store_true", help="print (index, family) of each improved failure")
@@ -214,11 +221,11 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     factor_on_threats = args.goal_factor_on_threats
     spec = sweep.spec_from_args(args)
-    outcome = sweep.run_sweep(run_one, make_jobs(args.seed, args.count, factor_on_threats, args.duration_s), spec, args.results,
-                              desc="bench_random")
+    jobs = make_jobs(args.seed, args.count, factor_on_threats, args.duration_s, args.method)
+    outcome = sweep.run_sweep(run_one, jobs, spec, args.results, desc="bench_random")
     rows = outcome.rows
     print(f"randomised benchmark: seed {args.seed}, {args.count} scenarios x {len(VARIANTS)} variants "
-          f"(default params, goal_factor_on_threats={factor_on_threats}); {sweep.describe(outcome, spec)}; "
+          f"(method {args.method}, default params, goal_factor_on_threats={factor_on_threats}); {sweep.describe(outcome, spec)}; "
           f"load average {' '.join(f'{x:.1f}' for x in os.getloadavg())}")
     print(table(rows))
     if args.list_failures:

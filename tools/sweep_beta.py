@@ -85,7 +85,8 @@ def goal_in_zone_dict(clearance_m: float, approach: str, params: dict) -> dict:
 
 
 def case_params(case: Case) -> dict:
-    p: dict = {"variant": case.variant}
+    p: dict = {"variant": case.variant, "method": "paper"}   # the paper's field alone (a scenario that
+    #                                                          omits the method flies safe)
     if case.beta is not None:
         p["beta"] = case.beta
     if case.gaussian_radius_m is not None:
