@@ -12,12 +12,9 @@ import time
 from pathlib import Path
 
 import pytest
+from dask.distributed import Client, Event, LocalCluster, Queue
 
-pytest.importorskip("distributed")
-
-from dask.distributed import Client, Event, LocalCluster, Queue  # noqa: E402
-
-from apf_guidance import sweep  # noqa: E402
+from apf_guidance import sweep
 
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO / "tools"))
