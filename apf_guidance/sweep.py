@@ -130,12 +130,12 @@ def read_results(path: Path) -> dict[str, dict]:
     good_bytes = 0
     with path.open("rb") as f:
         for line in f:
+            if not line.endswith(b"\n"):        # written in part: even if it parses, it is cut below
+                break
             try:
                 rec = json.loads(line)
                 done[rec["key"]] = rec["row"]
             except (json.JSONDecodeError, KeyError, TypeError, UnicodeDecodeError):
-                break
-            if not line.endswith(b"\n"):
                 break
             good_bytes += len(line)
     if good_bytes != path.stat().st_size:
@@ -172,7 +172,8 @@ class Sweep:
         t0 = time.perf_counter()
         if self.spec.kind == "local":
             self._cluster = LocalCluster(n_workers=self.spec.workers, threads_per_worker=1, processes=True,
-                                         host="127.0.0.1", dashboard_address=None)
+                                         host="127.0.0.1",
+                                         dashboard_address="127.0.0.1:0")  # its HTTP server on any free port
             self.client = Client(self._cluster)
         else:
             self.client = Client(self.spec.address)

@@ -28,7 +28,7 @@ HORIZON_S = 2.0        # short roll-outs: the runner is under test, not the benc
 def cluster():
     """Two single-threaded worker processes on 127.0.0.1, shared by every test of this module."""
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address=None) as c:
+                      dashboard_address="127.0.0.1:0") as c:
         yield c
 
 
