@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 import os
 import time
 from collections.abc import Callable, Iterable, Sequence
@@ -269,7 +268,7 @@ def describe(outcome: SweepOutcome, spec: ExecutorSpec) -> str:
     """One line for a tool's header: jobs, how many were resumed, wall time, executor."""
     n = len(outcome.rows)
     resumed = f", {outcome.reused} read back from the results file" if outcome.reused else ""
-    per = outcome.cpu_s / outcome.computed if outcome.computed else math.nan
+    per = f" ({outcome.cpu_s / outcome.computed:.2f} s CPU per computed job)" if outcome.computed else ""
     start = f" (+ {outcome.start_s:.1f} s to start the cluster)" if outcome.start_s else ""
     return (f"{n} jobs ({outcome.computed} computed{resumed}) in {outcome.wall_s:.1f} s wall{start}, "
-            f"{outcome.cpu_s:.1f} s CPU ({per:.2f} s CPU per computed job) on {spec.label}")
+            f"{outcome.cpu_s:.1f} s CPU{per} on {spec.label}")
