@@ -96,11 +96,6 @@ class ApfParams:
         """Range within which UAV pairs interact (Eq. 6), metres."""
         return self.rho0_m if self.interaction_range_m is None else self.interaction_range_m
 
-    @property
-    def braking_distance_m(self) -> float:
-        """s = v_max^2 / (2 a_max) (Eq. 20)."""
-        return self.v_max_mps**2 / (2.0 * self.a_max_mps2)
-
     def with_(self, **changes: object) -> ApfParams:
         """A copy with some fields changed (validated again). A derived k_fri is derived again from the new
         k_att and mass_kg unless ``k_fri`` is among the changes."""
@@ -108,7 +103,3 @@ class ApfParams:
             changes["k_fri"] = None
         return replace(self, **changes)
 
-
-def safety_distance_m(positioning_accuracy_m: float, braking_distance_m: float, body_size_m: float) -> float:
-    """rho0 = 2d + 2s + c (Eq. 21)."""
-    return 2.0 * positioning_accuracy_m + 2.0 * braking_distance_m + body_size_m

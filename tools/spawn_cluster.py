@@ -50,7 +50,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                     help="number of vehicles (must match the scenario; without --scenario: 9 flies "
                          "formation_change, 100 flies hundred_uavs)")
     ap.add_argument("--scenario", default=None, help="scenario YAML (default: configs/formation_change.yaml)")
-    ap.add_argument("--flavor", choices=("px4", "ardupilot"), default="px4", help="emulated autopilot")
+    ap.add_argument("--flavor", default="px4",
+                    help="emulated autopilot: a flavour of sim_autopilot/flavours.py (px4, ardupilot)")
     ap.add_argument("--single-process", action="store_true",
                     help="all guidance nodes in one process (apf-guidance --sysid 1-N)")
     ap.add_argument("--speedup", type=float, default=1.0, help="emulator speed-up (simulated s per real s)")
@@ -377,6 +378,12 @@ def main(argv: list[str] | None = None) -> int:
     from gcs_relay import GcsRelay, parse_address
 
     from apf_guidance.scenario import ScenarioError, load_scenario
+    from sim_autopilot import flavours
+
+    if args.flavor not in flavours.names():    # checked after parsing: the registry imports pymavlink
+        print(f"spawn_cluster.py: --flavor {args.flavor!r}: give one of {', '.join(flavours.names())}",
+              file=sys.stderr)
+        return 2
 
     if args.scenario is None:
         n = args.n or 9

@@ -17,7 +17,6 @@ from ..scenario import Scenario, ScenarioError
 
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
-Flavor = Literal["auto", "px4", "ardupilot"]
 
 
 class GuidanceSection(BaseModel):
@@ -77,6 +76,6 @@ class NodeSettings:
     compid: int = 191              # MAV_COMP_ID_ONBOARD_COMPUTER
     arm: bool = False              # may arm, change mode and take off
     takeoff_alt_m: float | None = None  # None: the scenario's start altitude
-    flavor: Flavor = "auto"        # auto: from the autopilot field of the vehicle's HEARTBEAT
+    flavor: str = "auto"           # auto: from the HEARTBEAT's autopilot field; else a name in flavours.py (CLI-checked)
     log_path: str | None = None
     statustext: bool = True        # report events to the GCS with STATUSTEXT
