@@ -256,3 +256,43 @@ def test_live_view_beside_the_cluster_shows_every_vehicle(tmp_path):
             c.proc.kill()
         kill_children(c.out)
     assert children(c.out) == []
+
+
+def _wait_logs(out: Path, needle: str, count: int = 1, timeout_s: float = 90.0) -> None:
+    """Until every node's log holds ``needle`` at least ``count`` times (the nodes' own event lines)."""
+    t_end = time.monotonic() + timeout_s
+    logs = [out / f"node_{s}.log" for s in (1, 2, 3)]
+    while time.monotonic() < t_end:
+        if all(p.exists() and p.read_text(errors="replace").count(needle) >= count for p in logs):
+            return
+        time.sleep(0.2)
+    raise AssertionError(f"not every node logged {needle!r} x{count}: "
+                         + " | ".join(p.read_text(errors="replace")[-500:] for p in logs if p.exists()))
+
+
+def test_swarm_hold_then_resume_every_vehicle_from_a_ground_station(tmp_path):
+    """tools/swarm.py hold / resume through spawn_cluster's ground-station relay: every ArduCopter answers and
+    switches to BRAKE, every node sees a pilot's takeover and stops commanding; resume hands back (GUIDED)."""
+    gcs = free_base_port(1)
+    c = Cluster(tmp_path / "run", "--flavor", "ardupilot", "--hold", "120", "--gcs-out", f"127.0.0.1:{gcs}")
+
+    def swarm(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, str(REPO / "tools" / "swarm.py"), *args, "--connect",
+                               f"udpin:127.0.0.1:{gcs}"], capture_output=True, text=True, timeout=60, cwd=REPO)
+
+    try:
+        c.wait_line("all 3 vehicles heard")
+        _wait_logs(c.out, "in control (GUIDED)")
+        r = swarm("hold")
+        assert r.returncode == 0, r.stdout + r.stderr
+        assert "hold: 3/3 accepted" in r.stdout and r.stdout.count("now in BRAKE") == 3, r.stdout
+        _wait_logs(c.out, "pilot took over (BRAKE)")
+        r = swarm("resume")
+        assert r.returncode == 0 and r.stdout.count("now in GUIDED") == 3, r.stdout + r.stderr
+        _wait_logs(c.out, "in control (GUIDED)", count=2)
+        c.proc.send_signal(signal.SIGINT)
+        c.finish()
+    finally:
+        if c.proc.poll() is None:
+            c.proc.kill()
+        kill_children(c.out)
