@@ -71,8 +71,20 @@ def _fmt(p: np.ndarray) -> str:
     return "[" + ", ".join(f"{x:g}" for x in p) + "]"
 
 
+def _close_pairs(p: np.ndarray, limit_m: float) -> list[tuple[int, int]]:
+    """Index pairs (j < k) of rows of ``p`` closer than ``limit_m`` (at most 5: one line each is enough)."""
+    d = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=2)
+    j, k = np.nonzero(np.triu(d < limit_m, 1))
+    return list(zip(j.tolist(), k.tolist(), strict=True))[:5]
+
+
+def _dist(p: np.ndarray, j: int, k: int) -> str:
+    return f"{float(np.linalg.norm(p[j] - p[k])):.2g}"
+
+
 def geometry_problems(m: ScenarioModel, sc: Scenario) -> list[str]:
-    """``key.path: problem; fix`` for every start or slot below the ground and every slot outside the fence."""
+    """``key.path: problem; fix`` for every start or slot below the ground, every slot outside the fence, two
+    starts or slots closer than the body size and every slot inside (or touching) an obstacle."""
     out = []
     grid = isinstance(m.vehicles, VehicleGridModel)
     deep = np.flatnonzero(sc.starts_ned_m[:, 2] > GROUND_TOLERANCE_M)
@@ -82,8 +94,21 @@ def geometry_problems(m: ScenarioModel, sc: Scenario) -> list[str]:
     for k in ([] if grid else deep):
         out.append(f"vehicles.{k}.start_ned_m: sysid {sc.sysids[k]} starts {sc.starts_ned_m[k, 2]:g} m below the "
                    "ground (NED: down is positive below home; an altitude of 10 m is down = -10); give a down <= 0")
+    body = sc.params.body_size_m
+    for j, k in _close_pairs(sc.starts_ned_m, body):
+        out.append(f"vehicles: sysid {sc.sysids[j]} and {sc.sysids[k]} start {_dist(sc.starts_ned_m, j, k)} m apart, "
+                   f"closer than the body size {body:g} m (already a collision); move them apart")
     fence = sc.geofence
     for name, slots in sc.formations.items():
+        for j, k in _close_pairs(slots, body):
+            out.append(f"formations.{name}: slots {j} and {k} (sysid {sc.sysids[j]}, {sc.sysids[k]}) are "
+                       f"{_dist(slots, j, k)} m apart, closer than the body size {body:g} m; spread the slots")
+        if len(sc.obstacles):
+            rho, _ = sc.obstacles.clearance(slots)
+            for k in np.flatnonzero(rho.min(axis=1) < 0.5 * body):
+                out.append(f"formations.{name}: slot {k} (sysid {sc.sysids[k]}) at {_fmt(slots[k])} is "
+                           f"{max(rho[k].min(), 0.0):g} m from an obstacle's surface (inside or touching it; a UAV "
+                           f"needs {0.5 * body:g} m); move the slot or the obstacle")
         f = m.formations[name]
         explicit = f.shape == "explicit"
         for k in np.flatnonzero(slots[:, 2] > GROUND_TOLERANCE_M):
