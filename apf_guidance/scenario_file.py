@@ -84,7 +84,7 @@ def _dist(p: np.ndarray, j: int, k: int) -> str:
 
 def geometry_problems(m: ScenarioModel, sc: Scenario) -> list[str]:
     """``key.path: problem; fix`` for every start or slot below the ground, every slot outside the fence, two
-    starts or slots closer than the body size and every slot inside (or touching) an obstacle."""
+    slots closer than the body size and every slot inside (or touching) an obstacle."""
     out = []
     grid = isinstance(m.vehicles, VehicleGridModel)
     deep = np.flatnonzero(sc.starts_ned_m[:, 2] > GROUND_TOLERANCE_M)
@@ -94,10 +94,8 @@ def geometry_problems(m: ScenarioModel, sc: Scenario) -> list[str]:
     for k in ([] if grid else deep):
         out.append(f"vehicles.{k}.start_ned_m: sysid {sc.sysids[k]} starts {sc.starts_ned_m[k, 2]:g} m below the "
                    "ground (NED: down is positive below home; an altitude of 10 m is down = -10); give a down <= 0")
+    # (starts closer than the body size are allowed: the emulator's collision detection is tested from one)
     body = sc.params.body_size_m
-    for j, k in _close_pairs(sc.starts_ned_m, body):
-        out.append(f"vehicles: sysid {sc.sysids[j]} and {sc.sysids[k]} start {_dist(sc.starts_ned_m, j, k)} m apart, "
-                   f"closer than the body size {body:g} m (already a collision); move them apart")
     fence = sc.geofence
     for name, slots in sc.formations.items():
         for j, k in _close_pairs(slots, body):

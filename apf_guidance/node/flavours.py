@@ -40,6 +40,10 @@ class Flavour:
     failsafe_action: ClassVar[str] = ""     # what the autopilot does when the setpoint stream stops
     limit_params: ClassVar[dict[str, float]] = {}   # parameter -> stock value
     timeout_param: ClassVar[str] = ""       # the parameter of the setpoint timeout
+    # whether the setpoint timeout makes the autopilot leave OFFBOARD/GUIDED (PX4's offboard-loss failsafe
+    # does; ArduCopter's guided timeout only brakes and stays in GUIDED): a mode change after a shorter
+    # silence was not caused by the node, so it is a pilot's or a ground station's
+    leaves_mode_on_timeout: ClassVar[bool] = False
     mode_ack_id: ClassVar[int] = mavlink.MAV_CMD_DO_SET_MODE   # the command id of the mode change's ACK
     needs_stream_before_mode: ClassVar[bool] = False   # a setpoint stream must run before the mode is accepted
 
@@ -102,6 +106,7 @@ class PX4(Flavour):
     failsafe_action = "COM_OBL_RC_ACT (stock: Position hold)"
     limit_params = {"MPC_TILTMAX_AIR": 45.0, "MPC_ACC_HOR_MAX": 3.0, "MPC_XY_VEL_MAX": 12.0, "COM_OF_LOSS_T": 1.0}
     timeout_param = "COM_OF_LOSS_T"
+    leaves_mode_on_timeout = True
     needs_stream_before_mode = True
 
     def mode_name(self, custom_mode: int) -> str:

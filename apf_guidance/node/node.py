@@ -113,6 +113,7 @@ class GuidanceNode:
         self._stream_since: float | None = None
         self._resumed = False
         self._gap_since_hb = True        # the setpoint stream had a gap since the last vehicle HEARTBEAT
+        self._max_gap_s = 0.0            # the longest silence of the setpoint stream since that HEARTBEAT
         self._tasks: list[asyncio.Task] = []
         self._closed = False
         self._tick_threshold_s = 0.75 * self.params.dt_s
@@ -194,10 +195,23 @@ class GuidanceNode:
         if st is None:
             self.count_drop("unknown_autopilot")
             return
-        # a mode change is the pilot's only if the node commanded without a gap since the last
-        # heartbeat (a failsafe during an outage shows up in the first heartbeat after it)
-        self.vehicle.on_status(st, self.commanding() and not self._gap_since_hb)
+        # a mode change is the autopilot's own failsafe (the node may take the vehicle back) only if the
+        # node's silence since the last heartbeat was long enough to trigger one on this firmware; any other
+        # mode change is a pilot's or a ground station's, and is never fought
+        self.vehicle.on_status(st, not self._failsafe_possible(st))
         self._gap_since_hb = False
+        self._max_gap_s = 0.0
+
+    def _failsafe_possible(self, st: Any) -> bool:
+        """Whether the setpoint stream was silent, since the previous heartbeat, for at least the autopilot's
+        setpoint timeout, on a firmware whose timeout leaves OFFBOARD/GUIDED (PX4's COM_OF_LOSS_T)."""
+        if not st.flavor.leaves_mode_on_timeout:
+            return False
+        now = self.now_s()
+        if self._last_sp_t is None or now is None:
+            return True           # never streamed (or no clock yet): the node cannot have been overruled
+        silence = max(self._max_gap_s, now - self._last_sp_t)
+        return silence >= (self.limits.timeout_s if self.limits is not None else 0.0)
 
     def _on_peer_step(self, ev: pr.PeerStep, wall: float, addr: Any) -> None:
         if self.mission.follow(ev.step, ev.sysid):
@@ -301,6 +315,8 @@ class GuidanceNode:
                     self._gap_since_hb = True
             else:
                 self.stats.max_gap_s = max(self.stats.max_gap_s, now - last)
+            if last is not None:
+                self._max_gap_s = max(self._max_gap_s, now - last)
             self._last_sp_t = now
         else:
             self._stream_since = None

@@ -8,15 +8,18 @@ Rules (safety first):
   DO_SET_MODE OFFBOARD, then ARM; the setpoints then lift it to its take-off point.
   ArduPilot: ARM, DO_SET_MODE GUIDED (4), NAV_TAKEOFF to the take-off altitude; no setpoint is sent
   until the climb has reached ``takeoff_reached_fraction`` of it, then guided targets (``guidance.setpoint``).
-* Never fight: if the mode leaves OFFBOARD/GUIDED while the node was commanding on fresh telemetry, a
-  pilot or ground station took over. From then on this process sends no mode, arm or take-off command
-  (for the rest of its life), says so (STATUSTEXT and its log), and keeps streaming setpoints only from
-  fresh telemetry: the autopilot ignores them outside OFFBOARD/GUIDED, and on PX4 the stream is what lets
-  the pilot hand back by selecting OFFBOARD; the node then resumes control.
-* If the mode left while the node was *not* commanding (its telemetry was stale, or it was not running:
-  the autopilot's own failsafe fired), then with ``--arm`` it asks for OFFBOARD/GUIDED again once its
-  telemetry is fresh (PX4 after a new warm-up of the stream). That is how a restarted node takes its
-  vehicle back; it never re-arms a vehicle that it has seen armed and that was then disarmed.
+* Never fight: if the mode leaves OFFBOARD/GUIDED, a pilot or ground station took over, unless the node's
+  own silence could have caused it: only PX4 leaves OFFBOARD when setpoints stop (COM_OF_LOSS_T), so only a
+  change after at least that long without a setpoint counts as the autopilot's failsafe (ArduCopter's
+  GUID_TIMEOUT brakes and stays in GUIDED: every mode change there is a pilot's). After a takeover this
+  process sends no mode, arm or take-off command (for the rest of its life), says so (STATUSTEXT and its
+  log), and keeps streaming setpoints only from fresh telemetry: the autopilot ignores them outside
+  OFFBOARD/GUIDED, and on PX4 the stream is what lets the pilot hand back by selecting OFFBOARD; the node
+  then resumes control.
+* After the autopilot's own failsafe (the node's stream stopped: its telemetry was stale, or it was not
+  running), with ``--arm`` it asks for OFFBOARD/GUIDED again once its telemetry is fresh (PX4 after a new
+  warm-up of the stream). That is how a restarted node takes its vehicle back; it never re-arms a vehicle
+  that it has seen armed and that was then disarmed.
 """
 
 from __future__ import annotations
@@ -93,7 +96,8 @@ class VehicleManager:
         return self.status is not None and not self.climbing
 
     def on_status(self, st: VehicleStatus, commanding: bool) -> None:
-        """A new HEARTBEAT. ``commanding``: the node sent a setpoint from fresh telemetry just now."""
+        """A new HEARTBEAT. ``commanding``: the node's stream was not silent long enough since the previous
+        heartbeat for the autopilot's own setpoint-timeout failsafe to have changed the mode."""
         prev = self.status
         self.status = st
         if st.armed:

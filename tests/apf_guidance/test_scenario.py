@@ -320,8 +320,6 @@ BAD_GEOMETRY: dict[str, tuple[Callable[[dict], None], str, str, str]] = {
         lambda d: (d.update(geofence=FENCE), _set("formations.b", {"shape": "line", "center_ned_m": [0, 0, -10],
                                                                   "spacing_m": 25.0})(d)),
         "formations.b", "slot 0 (sysid 1) at [0, -12.5, -10] is outside the geofence", "move center_ned_m"),
-    "starts_too_close": (_set("vehicles.1.start_ned_m", [0.0, 0.3, -10.0]), "vehicles",
-                         "sysid 1 and 2 start 0.3 m apart, closer than the body size", "move them apart"),
     "slots_too_close": (_set("formations.a.slots_ned_m", [[10.0, 0.0, -10.0], [10.0, 0.2, -10.0]]), "formations.a",
                         "slots 0 and 1 (sysid 1, 2) are 0.2 m apart", "spread the slots"),
     "slot_inside_an_obstacle": (
