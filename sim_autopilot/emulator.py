@@ -345,7 +345,7 @@ class Emulator:
             while not self._stop:
                 now = time.perf_counter()
                 due = int((now - t0) * k / self.dt_s) - self.steps
-                self.realtime.sample(now - t0, max(0, due) * self.dt_s)
+                self.realtime.sample(now - t0, max(0, due) * self.dt_s, not self.swarm.targets.idle.all())
                 if end_steps is not None:
                     if self.steps >= end_steps:
                         break
@@ -361,7 +361,7 @@ class Emulator:
                 next_t = t0 + (self.steps + 1) * self.dt_s / k
                 await asyncio.sleep(max(0.0, min(0.01, next_t - time.perf_counter())))
         finally:
-            self.realtime.sample(time.perf_counter() - t0, 0.0)
+            self.realtime.sample(time.perf_counter() - t0, 0.0, not self.swarm.targets.idle.all())
             self.close()
             self.write_stats_file()
 

@@ -3,8 +3,8 @@ the duplicate filter threw away; written as a JSON stats file for tools (spawn_c
 
 Lag is in simulated seconds: ``wall_s x speedup - t_sim_s`` as the run loop sees it before it catches up
 (whole physics steps). It is compared with ``lag_bound_s``, 2 guidance periods of the scenario (2 T,
-``params.dt_s``) or 0.04 s without a scenario: a run is real time while at most 1 % of its wall time was
-spent further behind than that.
+``params.dt_s``) or 0.04 s without a scenario: a run is real time while at most 1 % of its flying wall time
+(some vehicle armed) was spent further behind than that.
 """
 
 from __future__ import annotations
@@ -40,19 +40,25 @@ class RealTime:
     setpoints_expired: int = 0
     commands_deduplicated: int = 0
 
-    def sample(self, wall_s: float, lag_s: float) -> None:
+    counted_wall_s: float = 0.0      # wall time while some vehicle's motors ran (what the verdict is about)
+
+    def sample(self, wall_s: float, lag_s: float, flying: bool = True) -> None:
         """The loop's view at ``wall_s`` since start: the physics is ``lag_s`` behind. The wall time since
-        the previous sample counts as over the bound when this sample is."""
-        if lag_s > self.lag_max_s:
-            self.lag_max_s = lag_s
+        the previous sample counts (and counts as over the bound when this sample is) only while ``flying``:
+        some vehicle is armed. Lag while every vehicle sits disarmed (processes starting, parameters being
+        read) moves nothing and is not held against the run."""
         if wall_s > self.wall_s:
-            if lag_s > self.lag_bound_s:
-                self.over_bound_wall_s += wall_s - self.wall_s
+            if flying:
+                self.counted_wall_s += wall_s - self.wall_s
+                if lag_s > self.lag_bound_s:
+                    self.over_bound_wall_s += wall_s - self.wall_s
             self.wall_s = wall_s
+        if flying and lag_s > self.lag_max_s:
+            self.lag_max_s = lag_s
 
     @property
     def over_bound_frac(self) -> float:
-        return self.over_bound_wall_s / self.wall_s if self.wall_s > 0 else 0.0
+        return self.over_bound_wall_s / self.counted_wall_s if self.counted_wall_s > 0 else 0.0
 
     def report(self, t_sim_s: float, setpoint_age_hist: np.ndarray) -> dict:
         ages = percentiles_ms(setpoint_age_hist)

@@ -208,10 +208,18 @@ def test_a_stalled_run_loop_is_reported_as_lag(make_emulator):
 
     emu, _ = make_emulator(n=1, speedup=2.0)
     sim_wait(emu, 0.2)
-    blocked = threading.Event()
-    emu.loop.call_soon_threadsafe(lambda: (blocked.set(), time.sleep(0.3)))
-    assert blocked.wait(10)
-    sim_wait(emu, 1.0)  # it catches up and goes on
+
+    def stall() -> None:
+        blocked = threading.Event()
+        emu.loop.call_soon_threadsafe(lambda: (blocked.set(), time.sleep(0.3)))
+        assert blocked.wait(10)
+        sim_wait(emu, 1.0)  # it catches up and goes on
+
+    stall()                 # every vehicle disarmed: nothing moves, the lag is not held against the run
+    rep = emu.stats_report()
+    assert rep["lag_max_s"] == 0.0 and rep["lag_over_bound_frac"] == 0.0
+    emu.swarm.targets.idle[:] = False   # motors running (as after ARM): now it counts
+    stall()
     rep = emu.stats_report()
     assert rep["lag_max_s"] >= 0.3 * 2.0 - 2 * emu.dt_s
-    assert rep["lag_over_bound_frac"] > 0.0 and rep["t_sim_s"] >= 1.2
+    assert rep["lag_over_bound_frac"] > 0.0 and rep["t_sim_s"] >= 2.2
