@@ -26,22 +26,28 @@ from .emulator import Emulator  # noqa: E402
 M = mavutil.mavlink
 
 
+def ports_free(base: int, n_ports: int) -> bool:
+    """Whether UDP ports base..base+n_ports-1 can all be bound on 127.0.0.1 now."""
+    socks = []
+    try:
+        for k in range(n_ports):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            socks.append(s)
+            s.bind(("127.0.0.1", base + k))
+        return True
+    except OSError:
+        return False
+    finally:
+        for s in socks:
+            s.close()
+
+
 def free_base_port(n_ports: int = 12) -> int:
     """A base port B with B..B+n_ports free on 127.0.0.1 (UDP), from a random probe."""
     for _ in range(200):
         base = random.randrange(20000, 60000 - n_ports)
-        socks = []
-        try:
-            for k in range(n_ports):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", base + k))
+        if ports_free(base, n_ports):
             return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
     raise RuntimeError("no free port range")
 
 

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from apf_guidance.scenario import load_scenario
-from sim_autopilot.testing import free_base_port
+from sim_autopilot.testing import free_base_port, ports_free
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIGS = Path(__file__).resolve().parent / "configs"
@@ -50,24 +50,9 @@ def cluster_base(n: int) -> int:
     """A base port B with B..B+n and B+1000..B+1000+n free on 127.0.0.1 (spawn_cluster's layout)."""
     for _ in range(100):
         base = free_base_port(n + 1)
-        if base + 1000 + n < 65535 and _free(base + 1000, n + 1):
+        if base + 1000 + n < 65535 and ports_free(base + 1000, n + 1):
             return base
     raise RuntimeError("no free port layout for a cluster")
-
-
-def _free(base: int, count: int) -> bool:
-    socks = []
-    try:
-        for k in range(count):
-            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            socks.append(s)
-            s.bind(("127.0.0.1", base + k))
-        return True
-    except OSError:
-        return False
-    finally:
-        for s in socks:
-            s.close()
 
 
 NOT_REAL_TIME = 3   # spawn_cluster's exit status when the emulator fell behind real time (docs/cluster.md)
