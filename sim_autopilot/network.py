@@ -8,7 +8,6 @@ dropped. Fault injection (loss, latency, jitter) applies to both directions and 
 
 from __future__ import annotations
 
-import hashlib
 import heapq
 import random
 import socket
@@ -16,9 +15,12 @@ import struct
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+# one key-file reader and signing clock for the emulator and the guidance node (the node never imports the
+# emulator; the emulator already builds on apf_guidance)
+from apf_guidance.node.signing import load_signing_key, signing_now  # noqa: F401 - re-exported
 
 HOST = "127.0.0.1"
 UNSIGNED_OK = frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
@@ -46,22 +48,6 @@ class ProtocolVersionMessage(mavlink.MAVLink_message):
                           force_mavlink1=force_mavlink1)
 
 
-def load_signing_key(path: str | Path) -> bytes:
-    """The 32-byte key in ``path``: 32 raw bytes, 64 hex digits, or else a passphrase (key = SHA-256 of it,
-    as MAVProxy's ``signing setup`` does)."""
-    raw = Path(path).read_bytes()
-    if len(raw) == 32:
-        return raw
-    text = raw.decode("utf-8", "replace").strip()
-    try:
-        key = bytes.fromhex(text)
-        if len(key) == 32:
-            return key
-    except ValueError:
-        pass
-    return hashlib.sha256(text.encode("utf-8")).digest()
-
-
 def new_encoder(sysid: int, compid: int = 1, key: bytes | None = None, link_id: int = 0) -> mavlink.MAVLink:
     """A MAVLink 2 encoder (``msg.pack(enc)``); signs everything when a key is given."""
     enc = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
@@ -73,14 +59,11 @@ def new_encoder(sysid: int, compid: int = 1, key: bytes | None = None, link_id: 
     return enc
 
 
-def signing_now() -> int:
-    """Signing timestamp: 10 us units since 2015-01-01 GMT."""
-    import time
-
-    return int((time.time() - 1420070400) * 100_000)
-
-
 def pack(enc: mavlink.MAVLink, msg: mavlink.MAVLink_message) -> bytes:
+    if enc.signing.sign_outgoing:       # at least the clock, as a GPS-timed ArduPilot: a node (re)started
+        now = signing_now()             # later than a minute after this encoder accepts it as a new stream
+        if now > enc.signing.timestamp:
+            enc.signing.timestamp = now
     data = msg.pack(enc)
     enc.seq = (enc.seq + 1) % 256
     return data

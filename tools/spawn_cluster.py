@@ -75,6 +75,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--node-arg", action="append", default=[], help="extra argument for every node (repeatable)")
     ap.add_argument("--emulator-arg", action="append", default=[], help="extra argument for the emulator")
     ap.add_argument("--no-arm", action="store_true", help="do not pass --arm to the nodes (they will wait for a pilot)")
+    ap.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
+                    help="MAVLink 2 signing: the emulator and every node use this key file (32 bytes, 64 hex digits "
+                         "or a passphrase); unsigned commands and setpoints are refused. A ground station beside "
+                         "the cluster needs the same key (MAVProxy: signing key PASSPHRASE)")
     ap.add_argument("--live", nargs="?", type=int, const=8765, default=None, metavar="WSPORT",
                     help="also run the live 3-D view (python3 -m apf_guidance.live, docs/live.md) on the cluster's "
                          "ground-station traffic; open ws://127.0.0.1:WSPORT in Foxglove (default port 8765)")
@@ -410,6 +414,16 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as err:
         print(f"spawn_cluster.py: --gcs-out {err}", file=sys.stderr)
         return 2
+    key = None
+    if args.signing_key is not None:
+        from apf_guidance.node.signing import LinkSigning, SigningKeyError, load_signing_key
+
+        try:
+            key = load_signing_key(args.signing_key)
+        except SigningKeyError as err:
+            print(f"spawn_cluster.py: --signing-key: {err}", file=sys.stderr)
+            return 2
+        args.signing_key = args.signing_key.resolve()     # the children run in the repository folder
     os.environ.setdefault("MAVLINK20", "1")
     out, note = new_run_folder(args.out, REPO / "runs", f"cluster-{sc.name}-{args.flavor}",
                                time.strftime("%Y%m%d-%H%M%S"))
@@ -428,11 +442,14 @@ def main(argv: list[str] | None = None) -> int:
                     f"udpin:127.0.0.1:{live_port}", "--port", str(args.live)]
     relay = GcsRelay(gcs_addrs)
     progress = Progress(sc, relay.send_to_cluster)
+    signing_arg = [] if key is None else ["--signing-key", str(args.signing_key)]
+    if key is not None:                 # the progress view's position requests are signed too
+        LinkSigning(key).attach(progress.mav)
     emu_cmd = [py, "-m", "sim_autopilot", "--scenario", str(sc.source), "--flavor", args.flavor,
                "--speedup", str(args.speedup), "--base-port", str(args.base_port), "--gcs-port", str(relay.port),
                "--origins", args.origins, "--log", str(out / "emulator.mcap"), "--duration", str(timeout_sim + 30),
-               *(["--stats-file", str(stats_path)] if stats_path else []), *args.emulator_arg]
-    node_common = ["--base-port", str(args.base_port), "--config", str(sc.source), *args.node_arg]
+               *(["--stats-file", str(stats_path)] if stats_path else []), *signing_arg, *args.emulator_arg]
+    node_common = ["--base-port", str(args.base_port), "--config", str(sc.source), *signing_arg, *args.node_arg]
     if not args.no_arm:
         node_common.append("--arm")
     status = 1

@@ -162,6 +162,15 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--compid", type=int, default=191,
                     help="the node's own MAVLink component id (191 = MAV_COMP_ID_ONBOARD_COMPUTER)")
     ap.add_argument("--no-statustext", action="store_true", help="do not send STATUSTEXT reports")
+    ap.add_argument("--signing-key", default=None, metavar="FILE",
+                    help="MAVLink 2 signing key file: 32 bytes, 64 hex digits, or a passphrase (key = SHA-256 of "
+                         "it, as MAVProxy's 'signing setup'). The node then signs everything it sends and refuses "
+                         "unsigned or wrongly signed messages. None: the config's guidance.signing_key_file, "
+                         "if any, else no signing")
+    ap.add_argument("--signing-state", default=None, metavar="FILE",
+                    help="with a key: keep the last signing timestamp in FILE and start 20 s past it (as ArduPilot "
+                         "keeps its own), so a node restarted with its clock behind is not refused as a replay; "
+                         "several sysids: {sysid} in the name, else FILE.<sysid> each. None: the clock only")
     ap.add_argument("--duration", type=float, default=None, metavar="S",
                     help="stop cleanly after this many wall-clock seconds (default: run until SIGINT/SIGTERM)")
     ap.add_argument("-v", "--verbose", action="count", default=0,
@@ -176,6 +185,31 @@ def _resolve_config(path: str) -> Path:
         return p
     repo = Path(__file__).resolve().parents[2] / path
     return repo if repo.exists() else p
+
+
+def _config_key_file(scenario, cfg) -> str | None:
+    """``guidance.signing_key_file`` of the config, relative to the config file's folder."""
+    name = getattr(cfg, "signing_key_file", None)
+    if name is None:
+        return None
+    p = Path(name)
+    src = str(scenario.source)
+    return str(p if p.is_absolute() or src.startswith("<") else Path(src).parent / p)
+
+
+def _link_signing(args: argparse.Namespace, sysid: int, many: bool):
+    """One node's link signing from ``args.signing_key_bytes`` (loaded once in main), or None."""
+    key = getattr(args, "signing_key_bytes", None)
+    if key is None:
+        return None
+    from .signing import LinkSigning
+
+    state = args.signing_state
+    if state is not None and "{sysid}" in state:
+        state = state.replace("{sysid}", str(sysid))
+    elif state is not None and many:
+        state = f"{state}.{sysid}"
+    return LinkSigning(key, state_file=state)
 
 
 def _log_path(arg: str | None, sysid: int, many: bool, utc: str | None = None) -> Path | None:
@@ -249,7 +283,7 @@ async def run_nodes(args: argparse.Namespace, sysids: list[int], scenario, cfg) 
                                      "give a --log path in a writable folder") from None
                 writer.scenario(scenario)
                 writers.append(writer)
-            link = open_link(sid, args.compid, url, args.baud)
+            link = open_link(sid, args.compid, url, args.baud, _link_signing(args, sid, many))
             # one shared picture of the swarm: node 0 feeds it with everything it hears, node 1 adds
             # node 0's own vehicle (which node 0 never hears as a neighbour); the others' links skip it
             role, skip_ids, keep_src = roles[k]
@@ -345,6 +379,18 @@ def main(argv: list[str] | None = None) -> int:
     except (ScenarioError, KeyError) as err:
         print(f"apf-guidance: {err}".replace('"', ""), file=sys.stderr)
         return 2
+    key_file = args.signing_key or _config_key_file(scenario, cfg)
+    args.signing_key_bytes = None
+    if key_file is not None:
+        from .signing import SigningKeyError, load_signing_key
+
+        try:
+            args.signing_key_bytes = load_signing_key(key_file)
+        except SigningKeyError as err:
+            print(f"apf-guidance: {err}", file=sys.stderr)
+            return 2
+    elif args.signing_state is not None:
+        ap.error("--signing-state needs a signing key (--signing-key FILE or guidance.signing_key_file)")
     try:
         connected = asyncio.run(run_nodes(args, sysids, scenario, cfg))
     except KeyboardInterrupt:

@@ -56,6 +56,7 @@ class GuidanceSection(BaseModel):
     read_autopilot_limits: bool = True        # read the tilt/accel/speed/timeout parameters and fly inside them
     max_stop_distance_m: Positive = 10.0      # refuse to fly if the vehicle could travel further after the node dies
     log_every: Annotated[int, Field(ge=1)] = 5  # state log: every k-th tick (5: 10 Hz at T = 0.02 s)
+    signing_key_file: str | None = None       # MAVLink 2 signing key file (relative to this file; --signing-key wins)
 
 
 def load_guidance(scenario: Scenario) -> GuidanceSection:

@@ -11,6 +11,11 @@ Two implementations behind one small interface, chosen by :func:`open_link` (tes
   ``udpout:``); a reader thread hands messages to the event loop.
 
 Malformed input (bad CRC, unknown id, truncated frames) becomes pymavlink's BAD_DATA and is counted.
+
+Signing (``--signing-key``): :meth:`Link.enable_signing` gives the link a ``signing.LinkSigning``; then every
+message it sends is signed, and every message it receives unsigned or wrongly signed (except the ids the
+firmware also lets through unsigned) is refused by pymavlink, counted in ``rx_bad`` and in
+``rx_signing_rejected``. Without it nothing changes.
 """
 
 from __future__ import annotations
@@ -23,6 +28,8 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
+
+from .signing import CHECKED_IDS, LinkSigning
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
@@ -45,9 +52,13 @@ class LinkStats:
     tx_errors: int = 0
     rx_drain_capped: int = 0    # drains that stopped at MAX_DRAIN datagrams with more waiting
     _last_seq: int | None = field(default=None, repr=False)
+    _signing: LinkSigning | None = field(default=None, repr=False)
 
     def as_dict(self) -> dict[str, int]:
-        return {k: v for k, v in self.__dict__.items() if not k.startswith("_")}
+        out = {k: v for k, v in self.__dict__.items() if not k.startswith("_")}
+        if self._signing is not None:
+            out["rx_signing_rejected"] = self._signing.rejected
+        return out
 
     def note_seq(self, seq: int) -> None:
         if self._last_seq is not None:
@@ -70,6 +81,17 @@ class Link:
         self.sysid = sysid
         self.mav = make_mav(sysid, compid)
         self.stats = LinkStats()
+        self.signing: LinkSigning | None = None
+
+    def enable_signing(self, signing: LinkSigning) -> None:
+        """Sign what this link sends and refuse what arrives unsigned or wrongly signed (before start)."""
+        self.signing = signing
+        self.stats._signing = signing
+        signing.attach(self.mav)
+
+    def signing_rejected(self) -> int | None:
+        """Packets refused for their signature, or None on an unsigned link."""
+        return None if self.signing is None else self.signing.rejected
 
     async def start(self, on_message: OnMessage) -> None:
         raise NotImplementedError
@@ -140,6 +162,12 @@ class UdpServerLink(Link):
         self._loop: asyncio.AbstractEventLoop | None = None
         self._on_message: OnMessage | None = None
 
+    def enable_signing(self, signing: LinkSigning) -> None:
+        super().enable_signing(signing)
+        signing.attach(self._parser)
+        if self.only_ids is not None:       # forged commands and setpoints are decoded far enough to be refused
+            self.only_ids = self.only_ids | CHECKED_IDS
+
     async def start(self, on_message: OnMessage) -> None:
         self._on_message = on_message
         family = socket.AF_INET6 if ":" in self.host else socket.AF_INET
@@ -188,6 +216,8 @@ class UdpServerLink(Link):
         except Exception:               # robust parsing should not raise; never let it kill the loop
             st.rx_bad += 1
             self._parser = make_mav(self.sysid, self.mav.srcComponent)
+            if self.signing is not None:
+                self.signing.attach(self._parser)
             return
         if not msgs:
             return
@@ -210,6 +240,8 @@ class UdpServerLink(Link):
         if addr is None or self._sock is None:
             self.stats.tx_no_peer += 1
             return
+        if self.signing is not None:
+            self.signing.before_send()
         buf = msg.pack(self.mav)
         try:
             self._sock.sendto(buf, addr)
@@ -220,6 +252,8 @@ class UdpServerLink(Link):
         self.stats.tx_bytes += len(buf)
 
     def close(self) -> None:
+        if self.signing is not None:
+            self.signing.save()
         if self._sock is not None:
             if self._loop is not None and not self._loop.is_closed():
                 self._loop.remove_reader(self._sock.fileno())
@@ -245,6 +279,8 @@ class MavutilLink(Link):
             self.url, baud=self.baud, source_system=self.sysid, source_component=self.mav.srcComponent,
             dialect="ardupilotmega", autoreconnect=True, robust_parsing=True))
         self._conn.mav.robust_parsing = True
+        if self.signing is not None:        # the connection's parser checks with the link's signing state
+            self.signing.attach(self._conn.mav)
 
         def reader() -> None:
             while not self._stop.is_set():
@@ -272,6 +308,8 @@ class MavutilLink(Link):
             self.stats.tx_no_peer += 1
             return
         try:
+            if self.signing is not None:
+                self.signing.before_send()
             buf = msg.pack(self.mav)
             self._conn.write(buf)
         except Exception:
@@ -281,6 +319,8 @@ class MavutilLink(Link):
         self.stats.tx_bytes += len(buf)
 
     def close(self) -> None:
+        if self.signing is not None:
+            self.signing.save()
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=1.0)
@@ -291,9 +331,15 @@ class MavutilLink(Link):
                 pass
 
 
-def open_link(sysid: int, compid: int, connect: str, baud: int = 57600) -> Link:
-    """``udpserver:HOST:PORT`` (the ``--udp`` default) or any pymavlink connection string."""
+def open_link(sysid: int, compid: int, connect: str, baud: int = 57600, signing: LinkSigning | None = None) -> Link:
+    """``udpserver:HOST:PORT`` (the ``--udp`` default) or any pymavlink connection string; signed with
+    ``signing`` when given."""
+    link: Link
     if connect.startswith("udpserver:"):
         host, port = connect.removeprefix("udpserver:").rsplit(":", 1)
-        return UdpServerLink(sysid, compid, host, int(port))
-    return MavutilLink(sysid, compid, connect, baud)
+        link = UdpServerLink(sysid, compid, host, int(port))
+    else:
+        link = MavutilLink(sysid, compid, connect, baud)
+    if signing is not None:
+        link.enable_signing(signing)
+    return link

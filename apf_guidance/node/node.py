@@ -442,7 +442,9 @@ class GuidanceNode:
             t.cancel()
         await asyncio.gather(*self._tasks, return_exceptions=True)
         self.log.stats(self.now_s(), self)
-        log.warning(self.stats.line(self.sysid))      # the run's final numbers, one parseable line
+        rejected = getattr(self.link, "signing_rejected", lambda: None)()
+        extra = None if rejected is None else {"signing_rejected": rejected}
+        log.warning(self.stats.line(self.sysid, extra))      # the run's final numbers, one parseable line
         self.link.close()
 
 

@@ -38,9 +38,13 @@ def heard_autopilots(heard: dict[tuple[int, int], int], own: int) -> list[int]:
                    if c == 1 and s != own and mav_type not in (MAV_TYPE_GCS, MAV_TYPE_ONBOARD)})
 
 
-def waiting_message(sysid: int, where: str, waited_s: float, heard: list[int], received: int) -> str:
+def waiting_message(sysid: int, where: str, waited_s: float, heard: list[int], received: int,
+                    signing_rejected: int = 0) -> str:
     """What a node without its autopilot's HEARTBEAT says (pure, so it is tested as text)."""
     head = f"sysid {sysid}: no HEARTBEAT from sysid {sysid} on {where} after {waited_s:.0f} s"
+    if signing_rejected:
+        return (f"{head}; refused {signing_rejected} message(s) unsigned or wrongly signed: is --signing-key the "
+                "autopilot's key, and this computer's clock within a minute of the autopilot's?")
     if heard:
         return (f"{head}; heard sysids {heard} instead: is --sysid right (the autopilot's MAV_SYS_ID / "
                 "SYSID_THISMAV)?")
@@ -94,8 +98,9 @@ class HeartbeatWatch:
 
     def message(self, waited_s: float) -> str:
         st = self.node.link.stats
+        rejected = getattr(self.node.link, "signing_rejected", lambda: None)() or 0
         return waiting_message(self.node.sysid, self.where, waited_s, heard_autopilots(self.heard, self.node.sysid),
-                               st.rx_datagrams or st.rx_messages)
+                               st.rx_datagrams or st.rx_messages, rejected)
 
 
 async def watch_heartbeats(watches: list[HeartbeatWatch], stop: Any, connect_timeout_s: float | None,

@@ -57,9 +57,11 @@ class TickStats:
                 out[f"{name}_max_us"] = float(a.max()) * 1e6
         return out
 
-    def line(self, sysid: int) -> str:
-        """One parseable line: ``node N stats key=value ...`` (integers, microseconds)."""
+    def line(self, sysid: int, extra: dict[str, int] | None = None) -> str:
+        """One parseable line: ``node N stats key=value ...`` (integers, microseconds), then ``extra``'s counts
+        (the link's ``signing_rejected`` on a signed link)."""
         s = self.summary()
         keys = ("ticks", "setpoints", "superseded", "stale_refused", "latency_p50_us", "latency_p99_us",
                 "compute_p50_us", "compute_p99_us", "safety_infeasible")
-        return f"node {sysid} stats " + " ".join(f"{k}={round(s[k])}" for k in keys if k in s)
+        parts = [f"{k}={round(s[k])}" for k in keys if k in s] + [f"{k}={v}" for k, v in (extra or {}).items()]
+        return f"node {sysid} stats " + " ".join(parts)
