@@ -319,3 +319,30 @@ async def test_forged_unsigned_command_and_setpoint_at_a_flying_node_are_dropped
         await node.close()
     final = [r.getMessage() for r in caplog.records if r.getMessage().startswith("node 1 stats ")]
     assert final and final[-1].endswith(f" signing_rejected={before + 2}"), final     # the node's stats line
+
+
+def test_the_emulator_signs_at_least_at_the_clock_so_a_node_started_later_hears_it():
+    """A node started over a minute after the emulator (or restarted) is a new stream's receiver: it refuses a
+    stream more than a minute behind its own timestamp. The emulator keeps its timestamps at the clock, as an
+    ArduPilot with GPS time does."""
+    from sim_autopilot.network import new_encoder, pack
+
+    enc = new_encoder(1, 1, KEY)
+    enc.signing.timestamp -= 3 * 60 * 100_000          # as if the emulator had run for 3 minutes at +1 a message
+    data = pack(enc, enc.heartbeat_encode(2, 12, 0, 0, 3))
+    node = make_mav(255, 0)
+    sg.LinkSigning(KEY).attach(node)                   # starts at the clock
+    assert [m.get_type() for m in node.parse_buffer(data)] == ["HEARTBEAT"] and node.signing.reject_count == 0
+
+
+def test_a_forged_packet_with_a_future_timestamp_does_not_shut_out_the_genuine_stream():
+    rx = make_mav(3, 191)
+    sg.LinkSigning(KEY).attach(rx)
+    good = _signed_mav(3, 1, KEY)
+    forged = _signed_mav(3, 1, b"\x05" * 32)            # same stream (link 0, sysid 3, compid 1), wrong key
+    forged.signing.timestamp += 10 ** 9                 # ... and far in the future
+    data = (good.heartbeat_encode(2, 12, 0, 0, 3).pack(good)
+            + forged.command_long_encode(3, 191, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(forged)
+            + good.local_position_ned_encode(1, 0, 0, 0, 0, 0, 0).pack(good))
+    # pymavlink 2.4's own check would record the forged timestamp first and refuse the LOCAL_POSITION_NED too
+    assert [m.get_type() for m in rx.parse_buffer(data)] == ["HEARTBEAT", "BAD_DATA", "LOCAL_POSITION_NED"]
