@@ -346,3 +346,11 @@ def test_a_forged_packet_with_a_future_timestamp_does_not_shut_out_the_genuine_s
             + good.local_position_ned_encode(1, 0, 0, 0, 0, 0, 0).pack(good))
     # pymavlink 2.4's own check would record the forged timestamp first and refuse the LOCAL_POSITION_NED too
     assert [m.get_type() for m in rx.parse_buffer(data)] == ["HEARTBEAT", "BAD_DATA", "LOCAL_POSITION_NED"]
+
+
+def test_the_waiting_message_names_refused_signatures():
+    from apf_guidance.node.startup import waiting_message
+
+    text = waiting_message(3, "udp 127.0.0.1:1", 5, [], 40, signing_rejected=40)
+    assert "refused 40 message(s) unsigned or wrongly signed: is --signing-key the autopilot's key" in text
+    assert "refused" not in waiting_message(3, "udp 127.0.0.1:1", 5, [], 40)
