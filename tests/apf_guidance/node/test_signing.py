@@ -354,3 +354,24 @@ def test_the_waiting_message_names_refused_signatures():
     text = waiting_message(3, "udp 127.0.0.1:1", 5, [], 40, signing_rejected=40)
     assert "refused 40 message(s) unsigned or wrongly signed: is --signing-key the autopilot's key" in text
     assert "refused" not in waiting_message(3, "udp 127.0.0.1:1", 5, [], 40)
+
+
+def test_signing_state_files_per_sysid(tmp_path):
+    import argparse
+
+    from apf_guidance.node import cli
+
+    def state(path, sysid, many):
+        a = argparse.Namespace(signing_key_bytes=KEY, signing_state=path)
+        s = cli._link_signing(a, sysid, many)
+        return None if s.state_file is None else str(s.state_file)
+
+    assert state(None, 3, False) is None
+    assert state(str(tmp_path / "ts"), 3, False) == str(tmp_path / "ts")
+    assert state(str(tmp_path / "ts"), 3, True) == str(tmp_path / "ts.3")
+    assert state(str(tmp_path / "ts_{sysid}"), 7, True) == str(tmp_path / "ts_7")
+    assert cli._link_signing(argparse.Namespace(signing_key_bytes=None, signing_state=None), 3, False) is None
+    res = subprocess.run([sys.executable, "-m", "apf_guidance.node.cli", "--sysid", "1", "--config", str(ONE_STEP),
+                          "--signing-state", str(tmp_path / "ts")], capture_output=True, text=True, timeout=60,
+                         cwd=REPO, env=ENV)
+    assert res.returncode == 2 and "--signing-state needs a signing key" in res.stderr, res.stderr
