@@ -8,6 +8,8 @@ import logging
 import signal
 import sys
 
+from apf_guidance.node.signing import SigningKeyError
+
 from . import flavours
 from .config import EmulatorConfig, EmulatorConfigError, build_config
 
@@ -97,6 +99,9 @@ def main(argv: list[str] | None = None) -> int:
                                         stats_file=args.stats_file))
     except KeyboardInterrupt:
         return 0
+    except SigningKeyError as err:      # --signing-key: one line naming the file (the node's loader)
+        print(f"sim-autopilot: {err}", file=sys.stderr)
+        return 2
     except OSError as err:
         print(f"sim-autopilot: cannot open sockets: {err}", file=sys.stderr)
         return 1

@@ -69,10 +69,15 @@ def test_a_bad_key_file_is_one_line_naming_the_file_never_the_key(tmp_path, cont
     assert str(f) in text and needle in text and "\n" not in text, text
 
 
-def test_the_emulator_reads_key_files_with_the_same_function():
+def test_the_emulator_reads_key_files_with_the_same_function(tmp_path):
     from sim_autopilot import network
 
     assert network.load_signing_key is sg.load_signing_key
+    bad = _key_file(tmp_path, b"")
+    res = subprocess.run([sys.executable, "-m", "sim_autopilot", "--n", "1", "--signing-key", str(bad), "--duration",
+                          "1"], capture_output=True, text=True, timeout=60, cwd=REPO, env=ENV)
+    assert res.returncode == 2 and res.stderr.strip().splitlines() == [
+        f"sim-autopilot: signing key file {bad}: empty; write 32 bytes, 64 hex digits or a passphrase"], res.stderr
 
 
 def test_cli_bad_key_file_exits_2_with_one_line(tmp_path):
