@@ -380,3 +380,23 @@ def test_signing_state_files_per_sysid(tmp_path):
                           "--signing-state", str(tmp_path / "ts")], capture_output=True, text=True, timeout=60,
                          cwd=REPO, env=ENV)
     assert res.returncode == 2 and "--signing-state needs a signing key" in res.stderr, res.stderr
+
+
+async def test_a_restarted_node_is_not_refused_as_a_replay(signed_emulator, tmp_path):
+    """The emulator keeps the node's stream timestamp across the node's restart: the new process must start
+    past it (the clock, and here also the state file's +20 s), and must hear the vehicle (not too far ahead)."""
+    emu, sc, base = signed_emulator
+    v = emu.vehicles[0]
+    state = tmp_path / "node.state"
+    url = f"udpserver:127.0.0.1:{base + 1}"
+    for run in range(2):
+        link = open_link(1, 191, url, signing=sg.LinkSigning(KEY, state_file=state))
+        node = GuidanceNode(NodeSettings(sysid=1, connect=url, arm=True), sc, load_guidance(sc), link)
+        before = v.stats["rx_SET_POSITION_TARGET_LOCAL_NED"]
+        await node.start()
+        try:
+            await _until(lambda b=before: v.stats["rx_SET_POSITION_TARGET_LOCAL_NED"] > b + 20 and v.ap.armed, 60.0)
+        finally:
+            await node.close()
+        assert link.signing_rejected() == 0 and v.stats["signing_rejected"] == 0, (run, dict(v.stats))
+        assert int(state.read_text()) > 0
