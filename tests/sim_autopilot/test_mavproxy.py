@@ -17,8 +17,8 @@ from sim_autopilot.testing import free_base_port
 
 def _missing(reason: str) -> None:
     if os.environ.get("CI"):
-        pytest.fail(f"{reason}: tools/test.sh installs it; CI must run the interop test")
-    pytest.skip(reason)
+        pytest.fail(f"{reason}: tools/test.sh installs it; CI must run the interop test", pytrace=False)
+    pytest.skip(reason, allow_module_level=True)
 
 
 try:
