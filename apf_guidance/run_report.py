@@ -175,6 +175,64 @@ def realtime_from_status_line(line: str | None, speedup: float) -> RealTime | No
     return RealTime(True, True, text)
 
 
+NODE_STALE_FRACTION = 0.01   # a node that refused more than 1 % of its ticks as stale fell behind (issue 10)
+
+
+def parse_node_stats(line: str) -> tuple[int, dict[str, float]] | None:
+    """``node N stats key=value ...`` (the node's final line, apf_guidance/node/stats.py) as (sysid, numbers);
+    None for any other or a malformed line."""
+    head, sep, rest = line.partition(" stats ")
+    parts = head.split()
+    if not sep or len(parts) < 2 or parts[-2] != "node" or not parts[-1].isdigit():
+        return None
+    nums: dict[str, float] = {}
+    for tok in rest.split():
+        name, eq, value = tok.partition("=")
+        if eq:
+            try:
+                nums[name] = float(value)
+            except ValueError:
+                continue
+    return int(parts[-1]), nums
+
+
+def nodes_verdict(node_stats: dict[int, dict[str, float]], speedup: float) -> RealTime:
+    """The nodes' side of the real-time verdict, from each node's final stats numbers (sysid -> numbers).
+    A node that refused more than NODE_STALE_FRACTION of its ticks because its newest own state was already
+    older than its bound (3 T) did not keep up with its telemetry: the run tested the machine, not the
+    algorithm. Nodes that left no stats line are named, not blamed."""
+    if not node_stats:
+        return RealTime(False, True, "nodes' pace: not reported (no node stats line in the logs)")
+    behind: list[str] = []
+    refused_total = ticks_total = 0.0
+    for sysid in sorted(node_stats):
+        st = node_stats[sysid]
+        ticks, refused = st.get("ticks", 0.0), st.get("stale_refused", 0.0)
+        refused_total += refused
+        ticks_total += ticks
+        if ticks > 0 and refused / ticks > NODE_STALE_FRACTION:
+            behind.append(f"{sysid} ({100 * refused / ticks:.1f} %)")
+    p99 = [st["latency_p99_us"] for st in node_stats.values() if "latency_p99_us" in st]
+    lat = f", telemetry-to-setpoint p99 worst {max(p99) / 1000:.1f} ms" if p99 else ""
+    line = (f"nodes' pace: {len(node_stats)} reported; {refused_total:.0f} of {ticks_total:.0f} ticks refused as "
+            f"stale (state older than 3 T){lat}")
+    if not behind:
+        return RealTime(True, True, line)
+    slower = f"{speedup / 2:g}" if speedup > 0 else "0.5"
+    advice = (f"not real time: node(s) {', '.join(behind)} refused more than {100 * NODE_STALE_FRACTION:g} % of "
+              f"their ticks as stale (they fell behind their telemetry); rerun with --speedup {slower} or fewer "
+              f"vehicles")
+    return RealTime(True, False, line, advice)
+
+
+def combined(emulator: RealTime, nodes: RealTime) -> RealTime:
+    """One verdict: not real time if either side fell behind; the emulator's advice first."""
+    if emulator.real_time and nodes.real_time:
+        return RealTime(emulator.known or nodes.known, True, emulator.line)
+    first = emulator if not emulator.real_time else nodes
+    return RealTime(True, False, emulator.line, first.advice)
+
+
 def signal_exit_status(signum: int) -> int:
     """128 + the signal number, as a shell reports a process stopped by it (SIGINT 130, SIGTERM 143)."""
     return 128 + int(signum)

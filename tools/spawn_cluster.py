@@ -366,6 +366,17 @@ def read_stats(path: Path | None) -> tuple[object, str]:
         return f"{type(err).__name__}: {err}", ""
 
 
+def read_node_stats(out: Path) -> dict[int, dict[str, float]]:
+    """Each node's final ``node N stats ...`` line from the run folder's node logs (the last one per sysid)."""
+    found: dict[int, dict[str, float]] = {}
+    for log in sorted(out.glob("node*.log")):
+        for ln in log.read_text(errors="replace").splitlines():
+            got = run_report.parse_node_stats(ln)
+            if got is not None and got[1]:
+                found[got[0]] = got[1]
+    return found
+
+
 def free_udp_port() -> int:
     """A UDP port on 127.0.0.1 that the OS says is free now."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
@@ -539,6 +550,9 @@ def report(out: Path, sc, args, progress: Progress, interrupted: int | None, sta
         status_lines = [ln for ln in emu_log.splitlines() if ln.startswith("sim_autopilot t=")]
         rt = run_report.realtime_from_status_line(status_lines[-1] if status_lines else None, args.speedup) or rt
     print(rt.line)
+    pace = run_report.nodes_verdict(read_node_stats(out), args.speedup)
+    print(pace.line)
+    rt = run_report.combined(rt, pace)
     ok: bool | None
     try:
         s, no_goal = summarize_run(out, sc)

@@ -102,3 +102,31 @@ def test_without_a_stats_file_the_status_line_gives_the_largest_lag():
     assert rr.realtime_from_status_line("sim_autopilot t=0.2s vehicles=3 dropped: none", 1.0) is None
     assert rr.realtime_from_status_line(None, 1.0) is None
     assert rr.realtime_from_status_line("lag_max_ms=oops", 1.0) is None
+
+
+def test_node_stats_lines_parse_and_other_lines_do_not():
+    line = ("2026-12-21 12:00:00 WARNING node 3 stats ticks=1500 setpoints=1490 superseded=4 stale_refused=10 "
+            "latency_p50_us=900 latency_p99_us=4100 compute_p50_us=700 compute_p99_us=1200 safety_infeasible=0")
+    sysid, nums = rr.parse_node_stats(line)
+    assert sysid == 3 and nums["ticks"] == 1500 and nums["stale_refused"] == 10 and nums["latency_p99_us"] == 4100
+    for other in ("node x stats ticks=1", "sim_autopilot t=3 stats", "", "node 3 ticks=5", "node 4 stats ticks=abc"):
+        got = rr.parse_node_stats(other)
+        assert got is None or got[1] == {}
+
+
+def test_nodes_that_refused_stale_states_make_the_run_not_real_time():
+    fine = {1: {"ticks": 1000, "stale_refused": 10}, 2: {"ticks": 1000, "stale_refused": 0, "latency_p99_us": 5000}}
+    rt = rr.nodes_verdict(fine, 1.0)
+    assert rt.real_time and "10 of 2000 ticks" in rt.line and "5.0 ms" in rt.line
+    behind = {**fine, 7: {"ticks": 1000, "stale_refused": 30}}
+    rt = rr.nodes_verdict(behind, 1.0)
+    assert not rt.real_time and "7 (3.0 %)" in rt.advice and "--speedup 0.5" in rt.advice
+    word, code = rr.verdict(True, rr.combined(rr.realtime_verdict(None, 1.0), rt), None)
+    assert (word, code) == ("NOT REAL TIME", rr.EXIT_NOT_REAL_TIME)
+
+
+def test_no_node_stats_blames_nobody():
+    rt = rr.nodes_verdict({}, 1.0)
+    assert rt.real_time and not rt.known and "not reported" in rt.line
+    emu = rr.realtime_verdict(None, 1.0)
+    assert rr.combined(emu, rt).real_time
