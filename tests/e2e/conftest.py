@@ -167,3 +167,16 @@ def node_args(config: Path | str, sysid: str, base: int, *extra: str, log: Path 
     if log is not None:
         args += ["--log", str(log)]
     return args
+
+
+NOT_REAL_TIME = 3   # spawn_cluster's exit status when the emulator or a node fell behind real time (docs/cluster.md)
+
+
+def skip_if_not_real_time(rc: int, text: str) -> None:
+    """A run that says it was not real time (exit 3, with its own numbers) tested the loaded machine, not
+    the algorithm: skip with its verdict line. Exit 3 without that line is a bug and fails."""
+    if rc == NOT_REAL_TIME:
+        verdict = [ln for ln in text.splitlines() if "not real time" in ln.lower()]
+        assert verdict, text[-3000:]
+        pytest.skip(f"run was not real time on this machine: {verdict[-1].strip()}")
+

@@ -19,6 +19,8 @@ import pytest
 from apf_guidance.scenario import load_scenario
 from sim_autopilot.testing import free_base_port
 
+from .conftest import skip_if_not_real_time
+
 REPO = Path(__file__).resolve().parents[2]
 CONFIGS = Path(__file__).resolve().parent / "configs"
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
@@ -39,6 +41,7 @@ def test_one_vehicle_arrives_and_holds_without_overshooting_v_max(tmp_path, stre
                         str(base), "--out", str(out), "--quiet", "--no-figures", "--timeout", "60", "--hold", "5",
                         f"--emulator-arg=--streams={streams}"],
                        capture_output=True, text=True, cwd=REPO, timeout=200)
+    skip_if_not_real_time(r.returncode, r.stdout)
     assert r.returncode == 0 and "arrived 1/1" in r.stdout, r.stdout[-2000:] + r.stderr[-2000:]
     node_log = (out / "node_1.log").read_text() if (out / "node_1.log").exists() else r.stdout
     m = re.search(r"v_max ([0-9.]+) m/s; stops within", node_log)

@@ -22,6 +22,8 @@ import pytest
 from apf_guidance.scenario import load_scenario
 from sim_autopilot.testing import free_base_port, ports_free
 
+from .conftest import skip_if_not_real_time
+
 REPO = Path(__file__).resolve().parents[2]
 CONFIGS = Path(__file__).resolve().parent / "configs"
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
@@ -55,17 +57,11 @@ def cluster_base(n: int) -> int:
     raise RuntimeError("no free port layout for a cluster")
 
 
-NOT_REAL_TIME = 3   # spawn_cluster's exit status when the emulator fell behind real time (docs/cluster.md)
-
-
 def _assert_ok(rc: int, text: str, n: int) -> None:
     """The run arrived with 0 collisions in the emulator's truth, or it says honestly that it was not real
     time (a loaded machine): then it tested the machine, not the algorithm, and the test is skipped with
     the emulator's own numbers."""
-    if rc == NOT_REAL_TIME:
-        verdict = [ln for ln in text.splitlines() if "not real time" in ln.lower()]
-        assert verdict, text[-3000:]
-        pytest.skip(f"run was not real time on this machine: {verdict[-1].strip()}")
+    skip_if_not_real_time(rc, text)
     assert rc == 0, text[-3000:]
     assert f"arrived {n}/{n}" in text and "result: OK" in text, text[-3000:]
     truth = [ln for ln in text.splitlines() if ln.startswith("truth:")]
