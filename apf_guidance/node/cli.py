@@ -218,7 +218,8 @@ async def run_nodes(args: argparse.Namespace, sysids: list[int], scenario, cfg) 
     shared = None
     if many:
         shared = Traffic(SwarmFrame(home), cfg.neighbour_timeout_s, cfg.threat_timeout_s,
-                         {th.name: th.radius_m for th in scenario.threats}, cfg.threat_radius_m)
+                         {th.name: th.radius_m for th in scenario.threats}, cfg.threat_radius_m,
+                         frozenset(scenario.sysids))
     nodes: list[GuidanceNode] = []
     watches: list[HeartbeatWatch] = []
     places: list[tuple[str, str]] = []   # per node: where it listens, and the flag that sets it

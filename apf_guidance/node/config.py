@@ -25,7 +25,11 @@ class GuidanceSection(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     telemetry_timeout_s: Positive = 0.5       # own LOCAL_POSITION_NED older than this: stop commanding
-    neighbour_timeout_s: Positive = 2.0       # drop a neighbour (GLOBAL_POSITION_INT) older than this
+    neighbour_timeout_s: Annotated[float, Field(gt=0, le=5, allow_inf_nan=False)] = 1.0
+                                              # a neighbour (GLOBAL_POSITION_INT) is fresh this long after its
+                                              # last report (10 periods at neighbour_rate_hz); then a formation
+                                              # member is stale and a vehicle within its reach holds
+                                              # (apf_guidance/neighbour_freshness.py), any other sysid is dropped
     threat_timeout_s: Positive = 3.0          # drop a threat (ADSB_VEHICLE) older than this
     heartbeat_period_s: Positive = 1.0        # companion HEARTBEAT period (wall-clock seconds)
     command_timeout_s: Positive = 1.0         # wait this long (wall) for a COMMAND_ACK before a retry

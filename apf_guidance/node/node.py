@@ -69,7 +69,8 @@ class GuidanceNode:
         frame = traffic.frame if traffic is not None else SwarmFrame(home)
         self.own = OwnPicture(frame)
         self.traffic = traffic or Traffic(frame, cfg.neighbour_timeout_s, cfg.threat_timeout_s,
-                                          {th.name: th.radius_m for th in scenario.threats}, cfg.threat_radius_m)
+                                          {th.name: th.radius_m for th in scenario.threats}, cfg.threat_radius_m,
+                                          frozenset(scenario.sysids))
         self.role = SwarmRole(traffic_owner, traffic_sources)
         self.decoder = pr.Decoder(self.sysid, settings.compid, self.role.hears, frozenset(scenario.sysids))
         self.encoder = pr.Encoder(link.mav, self.sysid)
@@ -95,6 +96,9 @@ class GuidanceNode:
         self.limits_known = not cfg.read_autopilot_limits   # no setpoint before the flight limits are set
         self.barrier_cuts = 0            # ticks whose velocity target the stopping-distance barrier cut
         self.extrapolate = cfg.extrapolate
+        self.holding_stale = False       # braking/holding for a stale formation neighbour (tick.hold_for_stale)
+        self._hold_since: float | None = None
+        self._hold_last_t = 0.0
         self.setup = tick_setup(self.params, self.scenario, self.cfg, self.limits)
         self._handlers: dict[type, Callable[[Any, float, Any], None]] = {
             pr.OwnPosition: self._on_own_position, pr.NeighbourPosition: self._on_neighbour,
@@ -303,6 +307,7 @@ class GuidanceNode:
             self.barrier_cuts += 1
         if res.safety_infeasible is not None and res.safety_infeasible[row]:
             self.stats.safety_infeasible += 1
+        self._track_stale_hold(now, res, row)
         # the reference of method: safe lives only while the stream does
         vt = res.vel_target_ned_mps
         self._ref_vel, self._ref_t = (vt[row].copy(), now) if (sent and vt is not None) else (None, now)
@@ -327,6 +332,25 @@ class GuidanceNode:
             if self._log_count >= self.cfg.log_every:
                 self._log_count = 0
                 self.log.tick(st, goal, res, row, sent)
+
+    def _track_stale_hold(self, now: float, res: TickResult, row: int) -> None:
+        """The hold for stale neighbours: counted (stats) and one log line where it starts and ends."""
+        ids = np.zeros(0, dtype=np.int64) if res.stale_ids is None else res.stale_ids
+        self.stats.neighbours_stale = int(np.count_nonzero(ids != self.sysid))
+        hold = res.stale_hold is not None and bool(res.stale_hold[row])
+        if self.holding_stale:
+            self.stats.hold_stale_s += max(0.0, now - self._hold_last_t)
+        self._hold_last_t = now
+        if hold and not self.holding_stale:
+            near = ids[res.stale_near[row]]
+            self.stats.stale_holds += 1
+            self._hold_since = now
+            self.report("stale", f"neighbour(s) {', '.join(str(int(s)) for s in near)} not heard for "
+                                 f">{self.cfg.neighbour_timeout_s:g} s and within reach: braking to hold")
+        elif self.holding_stale and not hold:
+            held = now - (self._hold_since if self._hold_since is not None else now)
+            self.report("resume", f"neighbours heard again (or out of reach) after {held:.1f} s: flying on")
+        self.holding_stale = hold
 
     def _flush_mission_events(self) -> None:
         events, self.mission.events = self.mission.events, []

@@ -43,12 +43,16 @@ class TickStats:
         self.superseded = 0
         self.stale_refused = 0
         self.safety_infeasible = 0
+        self.neighbours_stale = 0    # formation members not heard within the neighbour timeout (last tick)
+        self.stale_holds = 0         # times the node began to brake and hold for a stale neighbour
+        self.hold_stale_s = 0.0      # autopilot seconds spent holding so
         self.max_gap_s = 0.0     # largest autopilot-time gap between successive setpoints
 
     def summary(self) -> dict[str, float]:
         out: dict[str, float] = {"ticks": self.ticks, "setpoints": self.setpoints, "max_gap_s": self.max_gap_s,
                                  "superseded": self.superseded, "stale_refused": self.stale_refused,
-                                 "safety_infeasible": self.safety_infeasible}
+                                 "safety_infeasible": self.safety_infeasible, "neighbours_stale": self.neighbours_stale,
+                                 "stale_holds": self.stale_holds, "hold_stale_s": self.hold_stale_s}
         for name, d in (("latency", self.latency_s), ("compute", self.compute_s)):
             if len(d):
                 a = d.values()
@@ -58,8 +62,9 @@ class TickStats:
         return out
 
     def line(self, sysid: int) -> str:
-        """One parseable line: ``node N stats key=value ...`` (integers, microseconds)."""
+        """One parseable line: ``node N stats key=value ...`` (integers, microseconds; hold_stale_s in s)."""
         s = self.summary()
         keys = ("ticks", "setpoints", "superseded", "stale_refused", "latency_p50_us", "latency_p99_us",
-                "compute_p50_us", "compute_p99_us", "safety_infeasible")
-        return f"node {sysid} stats " + " ".join(f"{k}={round(s[k])}" for k in keys if k in s)
+                "compute_p50_us", "compute_p99_us", "safety_infeasible", "neighbours_stale", "stale_holds")
+        return (f"node {sysid} stats " + " ".join(f"{k}={round(s[k])}" for k in keys if k in s)
+                + f" hold_stale_s={s['hold_stale_s']:.1f}")

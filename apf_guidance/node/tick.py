@@ -22,9 +22,10 @@ import numpy as np
 
 from .. import method as methods
 from ..field import FieldOutput
+from ..neighbour_freshness import FreshnessParams, brake_accelerations, stale_hold
 from ..obstacles import ObstacleSet
 from ..params import ApfParams
-from ..safety import SafetyParams
+from ..safety import SafetyParams, safe_accelerations
 from ..scenario import Geofence
 from ..velocity_barrier import BarrierParams, limit_velocities
 from ..velocity_reference import reference_velocity
@@ -56,6 +57,7 @@ class TickSetup:
     velocity_response_s: float
     safety: SafetyParams | None = None   # method: safe: the barrier layer's margins (None: paper)
     reference_slack_mps: float = 0.5     # method: safe with velocity targets: the reference's anchor
+    stale: FreshnessParams | None = None  # the hold for stale formation neighbours (None: never holds)
 
     @property
     def safe(self) -> bool:
@@ -74,6 +76,9 @@ class TickResult:
     vel_target_ned_mps: np.ndarray | None
     barrier_cut: np.ndarray
     safety_infeasible: np.ndarray | None = None   # method: safe: no acceleration met every barrier (braked)
+    stale_hold: np.ndarray | None = None          # (B,) bool: braking to a stop for a stale neighbour
+    stale_near: np.ndarray | None = None          # (B,S) bool: which of ``stale_ids`` hold each row
+    stale_ids: np.ndarray | None = None           # (S,) the stale formation members of the snapshot
 
 
 def compute(sysids: np.ndarray, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray, goal_ned_m: np.ndarray,
@@ -127,6 +132,48 @@ def _compute_safe(sysids, pos, vel_meas, goal, setup: TickSetup, snap: SwarmSnap
     return TickResult(cmd.field, acc, fence, vel, cut, infeasible)
 
 
+def hold_for_stale(res: TickResult, sysids: np.ndarray, pos: np.ndarray, vel_meas: np.ndarray, setup: TickSetup,
+                   snap: SwarmSnapshot, holding: np.ndarray, ref_vel: np.ndarray | None = None,
+                   ref_dt: np.ndarray | None = None) -> TickResult:
+    """``res`` with the rows that must hold for a stale formation neighbour (``neighbour_freshness``) braking
+    to zero velocity at ``a_max`` instead of flying the field. ``holding`` (B,): each row held last tick.
+    method: safe: the brake is the nominal the safety layer filters (fresh neighbours, threats, fence still
+    shape it) and the reference velocity ramps down from it; otherwise the acceleration is the brake and the
+    velocity target zero (the autopilot brakes within its own limit, which the node's a_max is inside)."""
+    if setup.stale is None or not len(snap.stale_ids):
+        return res
+    p, n = setup.params, len(pos)
+    velocity = res.vel_target_ned_mps is not None
+    ref = np.full((n, 3), np.nan) if ref_vel is None else np.asarray(ref_vel, dtype=float).reshape(n, 3)
+    has_ref = np.isfinite(ref).all(axis=1)
+    state = np.where(has_ref[:, None], ref, vel_meas) if (setup.safe and velocity) else vel_meas
+    speed = np.maximum(np.linalg.norm(vel_meas, axis=1), np.where(has_ref, np.linalg.norm(np.nan_to_num(ref), axis=1), 0.0))
+    dec = stale_hold(sysids, pos, speed, holding, snap.stale_ids, snap.stale_pos_ned_m, snap.stale_age_s, setup.stale)
+    res = dataclasses.replace(res, stale_hold=dec.hold, stale_near=dec.near, stale_ids=snap.stale_ids)
+    rows = np.flatnonzero(dec.hold)
+    if not len(rows):
+        return res
+    acc = res.accel_ned_mps2.copy()
+    brake = brake_accelerations(state[rows], p.a_max_mps2, p.dt_s)
+    if setup.safe:
+        out = safe_accelerations(pos[rows], state[rows], brake, p, setup.safety, setup.obstacles, snap.threats,
+                                 snap.threat_vel_ned_mps, setup.fence, snap.neighbour_pos_ned_m,
+                                 snap.neighbour_vel_ned_mps, np.asarray(sysids)[rows], snap.neighbour_ids)
+        brake = out.accel_mps2
+    acc[rows] = brake
+    vel = res.vel_target_ned_mps
+    if velocity:
+        vel = vel.copy()
+        if setup.safe:
+            dt = np.zeros(n) if ref_dt is None else np.clip(np.asarray(ref_dt, dtype=float).reshape(n), 0.0, 3.0 * p.dt_s)
+            v = reference_velocity(ref[rows], vel_meas[rows], brake, dt[rows], p.v_max_mps, setup.reference_slack_mps)
+            vel[rows] = controller.velocity_targets(pos[rows], v, p.v_max_mps, setup.fence, setup.geofence_margin_m,
+                                                    p.dt_s, p.a_max_mps2, setup.velocity_response_s)
+        else:
+            vel[rows] = 0.0
+    return dataclasses.replace(res, accel_ned_mps2=acc, vel_target_ned_mps=vel)
+
+
 def tick_setup(params: ApfParams, scenario: Any, cfg: Any, limits: Any = None) -> TickSetup:
     """A node's TickSetup from its (limited) params, the scenario, its ``guidance:`` section and the
     autopilot's limits (None: not read). ``method: safe`` gets the scenario's safety margins widened by
@@ -142,7 +189,21 @@ def tick_setup(params: ApfParams, scenario: Any, cfg: Any, limits: Any = None) -
     return TickSetup(params, scenario.obstacles, scenario.geofence, cfg.geofence_margin_m, cfg.setpoint,
                      cfg.velocity_barrier, barrier_params(acc, cfg.velocity_response_s, params.body_size_m,
                                                           params.v_max_mps),
-                     cfg.velocity_response_s, safety=safety, reference_slack_mps=cfg.reference_slack_mps)
+                     cfg.velocity_response_s, safety=safety, reference_slack_mps=cfg.reference_slack_mps,
+                     stale=stale_params(params, scenario, cfg, acc, safety))
+
+
+def stale_params(params: ApfParams, scenario: Any, cfg: Any, acc_mps2: float,
+                 safety: SafetyParams | None) -> FreshnessParams:
+    """The hold test of this node: the config's top speed for the neighbours (a node only ever lowers its
+    own), its own braking acceleration, its response (one tick, plus the autopilot's lag behind velocity
+    targets) and the centre distance to keep (the safety layer's pair distance, else body + margins)."""
+    velocity = cfg.setpoint != "accel"
+    response = params.dt_s + (cfg.velocity_response_s if velocity else 0.0)
+    clearance = (safety.pair_distance_m if safety is not None
+                 else params.body_size_m + 0.25 + (cfg.tracking_margin_m if velocity else 0.0))
+    return FreshnessParams(cfg.neighbour_timeout_s, max(scenario.params.v_max_mps, params.v_max_mps), acc_mps2,
+                           response, clearance)
 
 
 class NeighbourView:
@@ -278,7 +339,9 @@ class TickBatcher:
             ref = np.array([r for r, _ in refs], dtype=float).reshape(-1, 3)
             dt = np.array([d for _, d in refs], dtype=float)
         try:
-            return compute(ids, pos, vel, goal, setup, snap, ref, dt)
+            res = compute(ids, pos, vel, goal, setup, snap, ref, dt)
+            holding = np.array([getattr(group[i][0], "holding_stale", False) for i in rows], dtype=bool)
+            return hold_for_stale(res, ids, pos, vel, setup, snap, holding, ref, dt)
         except ValueError:
             return None
 

@@ -14,11 +14,12 @@ Velocities and accelerations carry over unchanged (the NED axes of nearby origin
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..frames import GeoOrigin, geodetic_to_ned, ned_to_geodetic
+from ..neighbour_freshness import extrapolated, is_fresh
 from ..obstacles import Spheres
 from .protocol import SWARM_MSG_IDS
 
@@ -164,6 +165,11 @@ class SwarmSnapshot:
     neighbour_vel_ned_mps: np.ndarray  # (K,3)
     threats: Spheres                   # (M) centres and radii
     threat_vel_ned_mps: np.ndarray     # (M,3)
+    # the formation members heard before but not within the neighbour timeout: sysids, last reported
+    # positions (not moved on) and ages (s), for the hold decision (``neighbour_freshness.stale_hold``)
+    stale_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))   # (S,)
+    stale_pos_ned_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))        # (S,3)
+    stale_age_s: np.ndarray = field(default_factory=lambda: np.zeros(0))                 # (S,)
 
 
 @dataclass(frozen=True)
@@ -194,11 +200,16 @@ def swarm_roles(sysids: list[int]) -> list[tuple[SwarmRole, frozenset[int], froz
 
 class Traffic:
     """Neighbours (by sysid) and threats (by ICAO address), with ages; may be shared by several nodes
-    in one process, since every vehicle link carries the same swarm traffic."""
+    in one process, since every vehicle link carries the same swarm traffic. A neighbour of the formation
+    (``members``: the config's sysids) is never forgotten: past the timeout it is *stale* (its last report
+    and age in the snapshot); any other sysid's track is dropped then, like a threat's."""
 
     def __init__(self, frame: SwarmFrame, neighbour_timeout_s: float, threat_timeout_s: float,
-                 threat_radii_m: dict[str, float] | None = None, default_threat_radius_m: float = 0.5) -> None:
+                 threat_radii_m: dict[str, float] | None = None, default_threat_radius_m: float = 0.5,
+                 members: frozenset[int] = frozenset()) -> None:
         self.frame = frame
+        self.members = frozenset(members)
+        self._member_ids = np.array(sorted(self.members), dtype=np.int64)
         self.neighbour_timeout_s = neighbour_timeout_s
         self.threat_timeout_s = threat_timeout_s
         self.threat_radii_m = dict(threat_radii_m or {})
@@ -244,11 +255,13 @@ class Traffic:
         return True
 
     def prune(self, now_s: float) -> list[tuple[str, Track]]:
-        """Drop neighbours and threats older than their timeouts; returns ("neighbour"|"threat", track)."""
+        """Drop neighbours (not of the formation) and threats older than their timeouts; returns
+        ("neighbour"|"threat", track)."""
         dropped = []
         for kind, table, timeout in (("neighbour", self.neighbours, self.neighbour_timeout_s),
                                      ("threat", self.threats, self.threat_timeout_s)):
-            for key in [k for k, tr in table.items() if now_s - tr.t_s > timeout]:
+            for key in [k for k, tr in table.items() if now_s - tr.t_s > timeout and
+                        not (kind == "neighbour" and k in self.members)]:
                 dropped.append((kind, table.pop(key)))
         if dropped:
             self._version += 1
@@ -285,14 +298,19 @@ class Traffic:
         snap = self._snap
         if snap is None or snap[0] != key:
             st = self._stacked()
-            fresh, p = self._at(now_s, st[2], st[3], st[4], self.neighbour_timeout_s, extrapolate)
+            age = now_s - st[4]
+            fresh = is_fresh(age, self.neighbour_timeout_s)
+            p = extrapolated(st[2][fresh], st[3][fresh], age[fresh] if extrapolate else np.zeros(int(fresh.sum())),
+                             self.neighbour_timeout_s)
             ids, v = st[1][fresh], st[3][fresh]
+            stale = ~fresh & np.isin(st[1], self._member_ids)
             tfresh, c = self._at(now_s, st[5], st[6], st[7], self.threat_timeout_s, extrapolate)
             tv = st[6][tfresh]
-            for arr in (ids, p, v, c, tv):
+            s_ids, s_pos, s_age = st[1][stale], st[2][stale], age[stale]
+            for arr in (ids, p, v, c, tv, s_ids, s_pos, s_age):
                 arr.flags.writeable = False
             threats = Spheres(c, st[8][tfresh]) if len(c) else Spheres()
-            snap = self._snap = (key, SwarmSnapshot(now_s, ids, p, v, threats, tv))
+            snap = self._snap = (key, SwarmSnapshot(now_s, ids, p, v, threats, tv, s_ids, s_pos, s_age))
         return snap[1]
 
 

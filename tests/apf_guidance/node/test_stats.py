@@ -23,6 +23,9 @@ def test_summary_and_line():
     assert (s["superseded"], s["stale_refused"]) == (19, 2)
     line = st.line(3)
     assert line.startswith("node 3 stats ticks=100 setpoints=98 superseded=19 stale_refused=2 latency_p50_us=")
-    assert line.endswith(" safety_infeasible=0")
+    assert " safety_infeasible=0 " in line
     fields = dict(kv.split("=") for kv in line.split()[3:])
     assert int(fields["compute_p99_us"]) == 100
+    assert (fields["neighbours_stale"], fields["stale_holds"], fields["hold_stale_s"]) == ("0", "0", "0.0")
+    st.neighbours_stale, st.stale_holds, st.hold_stale_s = 1, 2, 5.26
+    assert st.line(3).endswith(" neighbours_stale=1 stale_holds=2 hold_stale_s=5.3")
