@@ -30,6 +30,7 @@ class Router:
 
     def __init__(self, emu: Emulator) -> None:
         self.emu = emu
+        self.muted: set[int] = set()   # tests: sysids cut off from the relay both ways (a partition)
 
     # ------------------------------------------------------------------ out
     def send(self, v: Vehicle, peer: int, msg) -> None:
@@ -64,14 +65,15 @@ class Router:
         its node asks) is heard by nobody."""
         emu = self.emu
         gpi = M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
-        packets = [pack(v.enc_relay, telemetry.global_position_int(emu, v)) if v.streams[PEER_GUIDANCE].get(gpi, 0) > 0
+        packets = [pack(v.enc_relay, telemetry.global_position_int(emu, v))
+                   if v.streams[PEER_GUIDANCE].get(gpi, 0) > 0 and v.sysid not in self.muted
                    else None for v in emu.vehicles]
         rng = emu.cfg.relay_range_m
         if rng is not None:
             d = np.linalg.norm(emu.pos[:, None, :] - emu.pos[None, :, :], axis=2)
             reach = d <= rng
         for v in emu.vehicles:
-            if v.endpoint is None:
+            if v.endpoint is None or v.sysid in self.muted:
                 continue
             addr = v.peers[PEER_GUIDANCE]
             if rng is None:
