@@ -41,6 +41,7 @@ def _gpi(ned):
 
 def test_formation_members_go_stale_and_stay_other_sysids_are_dropped():
     tr = Traffic(SwarmFrame(HOME), neighbour_timeout_s=1.0, threat_timeout_s=3.0, members=frozenset({3, 5}))
+    assert len(tr.snapshot(10.0).stale_ids) == 0            # never heard: not a neighbour, not stale
     assert tr.update_neighbour(5, *_gpi([10, 0, -5]), 100, 0, 0, now_s=10.0)     # member, 1 m/s north
     assert tr.update_neighbour(9, *_gpi([0, 10, -5]), 0, 0, 0, now_s=10.0)       # not in the formation
     snap = tr.snapshot(10.9)
