@@ -78,6 +78,23 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--live", nargs="?", type=int, const=8765, default=None, metavar="WSPORT",
                     help="also run the live 3-D view (python3 -m apf_guidance.live, docs/live.md) on the cluster's "
                          "ground-station traffic; open ws://127.0.0.1:WSPORT in Foxglove (default port 8765)")
+    net = ap.add_argument_group("vehicle network (docs/cluster.md, \"Vehicle network\")")
+    net.add_argument("--router", action="store_true",
+                     help="neighbours through a MAVLink router per vehicle, as on real vehicles (mavlink-routerd if "
+                          "APF_MAVLINK_ROUTERD names one, else tools/mavlink_router.py), not the emulator's relay")
+    net.add_argument("--network", choices=("loopback", "netns"), default="loopback",
+                     help="netns: every vehicle's router and node in its own network namespace, the emulator in "
+                          "another, a bridge as the mesh radio (needs CAP_NET_ADMIN; implies --router)")
+    net.add_argument("--netns-prefix", default="apf-", help="names of the namespaces: PREFIXfc, PREFIXmesh, PREFIXvS")
+    net.add_argument("--mesh-loss", type=float, default=0.0, help="mesh datagram loss probability (per receiver)")
+    net.add_argument("--mesh-delay-ms", type=float, default=0.0, help="mesh one-way delay, ms")
+    net.add_argument("--mesh-jitter-ms", type=float, default=0.0, help="mesh delay jitter, +- ms (uniform)")
+    net.add_argument("--partition", action="append", default=[], metavar="SYSID@T+D",
+                     help="cut vehicle SYSID off the mesh from vehicle time T for D s (repeatable)")
+    net.add_argument("--mesh-seed", type=int, default=1, help="seed of the mesh's loss and jitter draws")
+    net.add_argument("--mesh-impairment", choices=("auto", "netem", "userspace"), default="auto",
+                     help="who impairs the mesh: tc netem on the bridge ports, or tools/mesh_radio.py; auto: netem "
+                          "when the kernel has it and no partition is asked for")
     return ap.parse_args(argv)
 
 
@@ -373,6 +390,124 @@ def free_udp_port() -> int:
         return s.getsockname()[1]
 
 
+def plan_network(args, sc):
+    """(the cluster's router network, or None without --router / --network netns; and why a bad request is bad)."""
+    from vehicle_network import ClusterNetwork, MeshImpairment
+
+    impaired = bool(args.mesh_loss or args.mesh_delay_ms or args.mesh_jitter_ms or args.partition)
+    if not (args.router or args.network == "netns"):
+        return None, ("--mesh-loss, --mesh-delay-ms, --mesh-jitter-ms and --partition need --router or "
+                      "--network netns" if impaired else None)
+    if args.single_process and args.network == "netns":
+        return None, "--single-process cannot put each vehicle's node in its own namespace; drop it or --network"
+    if args.network == "netns" and args.live is not None:
+        return None, "--live serves on the host's loopback; the namespaced cluster's traffic is in its namespace"
+    if args.mesh_impairment == "netem" and args.network != "netns":
+        return None, "--mesh-impairment netem needs --network netns (netem on loopback would delay every link)"
+    try:
+        from mesh_radio import Impairment, parse_partition
+
+        parts = tuple(parse_partition(p) for p in args.partition)
+        Impairment(args.mesh_loss, args.mesh_delay_ms * 1e-3, args.mesh_jitter_ms * 1e-3, parts)
+        bad = [p.sysid for p in parts if p.sysid not in sc.sysids]
+        if bad:
+            return None, f"--partition: sysid(s) {bad} are not vehicles of {sc.source}"
+        # the radio (and netem) delay on the wall clock: at --speedup s, D ms of vehicle time are D / s ms of wall
+        imp = MeshImpairment(args.mesh_loss, args.mesh_delay_ms / args.speedup, args.mesh_jitter_ms / args.speedup,
+                             tuple(args.partition), args.mesh_seed)
+        return ClusterNetwork(args.network, tuple(sc.sysids), args.base_port, imp, netem=False,
+                              prefix=args.netns_prefix), None
+    except ValueError as err:
+        return None, str(err)
+
+
+def start_network(plan, args, out: Path, py: str):
+    """Build the namespaces (netns), choose netem or the user-space radio, write the routers' configurations, move
+    this thread into the flight controllers' namespace; returns (network or None, the way back, the children, plan)."""
+    import dataclasses
+
+    from vehicle_network import NetworkError, VehicleNetwork, enter_netns, netem_unavailable_reason
+
+    network = back = None
+    if plan.mode == "netns":
+        why_no_netem = netem_unavailable_reason(plan.prefix)
+        want = args.mesh_impairment
+        if want == "netem" and why_no_netem:
+            raise NetworkError(f"--mesh-impairment netem: {why_no_netem}")
+        use_netem = (plan.impairment.active and why_no_netem is None and want != "userspace"
+                     and not plan.impairment.partitions)
+        plan = dataclasses.replace(plan, netem=use_netem)
+        network = VehicleNetwork(plan.layout).__enter__()
+        try:
+            if use_netem:
+                imp = plan.impairment
+                network.apply_netem(imp.loss, imp.delay_ms, imp.jitter_ms)
+            (out / "network.txt").write_text(
+                f"netem: {'yes' if why_no_netem is None else 'no: ' + why_no_netem}\n"
+                f"impairment by: {'tc netem on the bridge ports' if use_netem else 'tools/mesh_radio.py (user space)' if plan.impairment.active else 'none'}\n")
+            back = enter_netns(plan.layout.fc_ns)
+        except BaseException:
+            network.close()
+            raise
+    routerd = os.environ.get("APF_MAVLINK_ROUTERD") or None
+    kids, files = plan.children(py, out, routerd)
+    for path, text in files.items():
+        path.write_text(text, encoding="utf-8")
+    return network, back, kids, plan
+
+
+def describe_network(plan, args) -> str:
+    routerd = os.environ.get("APF_MAVLINK_ROUTERD")
+    who = f"mavlink-routerd ({routerd})" if routerd else "tools/mavlink_router.py"
+    imp = plan.impairment
+    wall = f" (wall clock: {imp.delay_ms:g} +- {imp.jitter_ms:g} ms at --speedup {args.speedup:g})" \
+        if args.speedup != 1 and imp.delay_ms else ""
+    mesh = (f"loss {imp.loss:g}, delay {args.mesh_delay_ms:g} +- {args.mesh_jitter_ms:g} ms vehicle time{wall}, partitions "
+            f"{list(imp.partitions) or 'none'}, by {'tc netem' if plan.netem else 'tools/mesh_radio.py (user space)'}"
+            if imp.active else "no impairment")
+    where = (f"in namespaces {plan.layout.fc_ns}, {plan.layout.mesh_ns}, {plan.layout.vehicle_ns(plan.sysids[0])}.."
+             if plan.mode == "netns" else "on loopback")
+    return (f"vehicle network {where}: one {who} per vehicle, the emulator's neighbour relay off; mesh: {mesh}")
+
+
+def network_report(out: Path, args) -> list[str]:
+    """The mesh as the radio saw it, and the routers' counters (from their stats files)."""
+    lines = []
+    radio = out / "mesh_radio.json"
+    if radio.exists():
+        r = json.loads(radio.read_text())
+        c, d = r["counts"], r["delay_seen"]
+        loss = "n/a" if r["loss_seen"] is None else f"{r['loss_seen'] * 100:.1f} %"
+        k = args.speedup        # wall ms -> vehicle-time ms
+        delay = (f"{d['min_ms'] * k:.0f} / {d['median_ms'] * k:.0f} / {d['p95_ms'] * k:.0f} / {d['max_ms'] * k:.0f} ms "
+                 f"vehicle time (min / median / p95 / max, n {d['n']})" if d.get("n") else "n/a")
+        part = ", ".join(f"sysid {k} cut off {v[0]:.1f}-{v[1]:.1f} s" for k, v in r["partition_seen_s"].items())
+        lines.append(f"mesh radio: loss seen {loss} ({c.get('dropped_loss', 0)} of "
+                     f"{c.get('delivered', 0) + c.get('dropped_loss', 0)}), delay seen {delay}, dropped by partition "
+                     f"{c.get('dropped_partition', 0)}" + (f" ({part})" if part else ""))
+    routers = sorted(out.glob("router_*.json"))
+    if routers:
+        tot: dict[str, int] = {}
+        cpu = []
+        for f in routers:
+            with contextlib.suppress(ValueError, OSError):
+                st = json.loads(f.read_text())
+                cpu.append(st.pop("process", {}).get("cpu_s", math.nan))
+                for ep in st.values():
+                    for k, v in ep.items():
+                        if isinstance(v, int):
+                            tot[k] = tot.get(k, 0) + v
+        cpu_txt = f", CPU {min(cpu):.1f}-{max(cpu):.1f} s per router" if cpu else ""
+        lines.append(f"routers (tools/mavlink_router.py, {len(routers)}): frames in {tot.get('rx_frames', 0)}, out "
+                     f"{tot.get('tx_frames', 0)}, held back by the endpoint filters "
+                     f"{tot.get('filtered_out', 0) + tot.get('filtered_in', 0)}, no route {tot.get('no_route', 0)}, "
+                     f"send errors {tot.get('tx_errors', 0)}{cpu_txt}")
+    net = out / "network.txt"
+    if net.exists():
+        lines += net.read_text().splitlines()
+    return lines
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     from gcs_relay import GcsRelay, parse_address
@@ -410,6 +545,10 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as err:
         print(f"spawn_cluster.py: --gcs-out {err}", file=sys.stderr)
         return 2
+    netplan, why = plan_network(args, sc)
+    if netplan is None and why:
+        print(f"spawn_cluster.py: {why}", file=sys.stderr)
+        return 2
     os.environ.setdefault("MAVLINK20", "1")
     out, note = new_run_folder(args.out, REPO / "runs", f"cluster-{sc.name}-{args.flavor}",
                                time.strftime("%Y%m%d-%H%M%S"))
@@ -420,6 +559,16 @@ def main(argv: list[str] | None = None) -> int:
     tty = sys.stdout.isatty()
     stats_path = out / "emulator_stats.json" if emulator_has_stats_file(py) else None
     kids = Children()
+    network = None          # the namespaces, removed in the finally below
+    back_home = None        # returns this thread to the host's namespace
+    net_kids: list = []
+    if netplan is not None:
+        try:
+            network, back_home, net_kids, netplan = start_network(netplan, args, out, py)
+        except Exception as err:  # noqa: BLE001 - a network that cannot be built: say why, leave nothing behind
+            print(f"spawn_cluster.py: cannot build the vehicle network: {err}", file=sys.stderr)
+            return 1
+        print(f"spawn_cluster.py: {describe_network(netplan, args)}", flush=True)
     live_cmd = None
     if args.live is not None:   # the live view hears the cluster as one more ground station of the relay
         live_port = free_udp_port()
@@ -431,8 +580,11 @@ def main(argv: list[str] | None = None) -> int:
     emu_cmd = [py, "-m", "sim_autopilot", "--scenario", str(sc.source), "--flavor", args.flavor,
                "--speedup", str(args.speedup), "--base-port", str(args.base_port), "--gcs-port", str(relay.port),
                "--origins", args.origins, "--log", str(out / "emulator.mcap"), "--duration", str(timeout_sim + 30),
-               *(["--stats-file", str(stats_path)] if stats_path else []), *args.emulator_arg]
-    node_common = ["--base-port", str(args.base_port), "--config", str(sc.source), *args.node_arg]
+               *(["--stats-file", str(stats_path)] if stats_path else []),
+               *(["--relay-rate", "0"] if netplan is not None else []), *args.emulator_arg]
+    # behind routers on loopback, node S listens on BASE+2000+S (BASE+S is its router's flight-controller side)
+    node_base = args.base_port + 2000 if netplan is not None else args.base_port
+    node_common = ["--base-port", str(node_base), "--config", str(sc.source), *args.node_arg]
     if not args.no_arm:
         node_common.append("--arm")
     status = 1
@@ -449,6 +601,8 @@ def main(argv: list[str] | None = None) -> int:
         return bool(progress.heartbeats)
 
     try:
+        for child in net_kids:         # the routers (and radio, serial lines) before the emulator starts sending
+            kids.start(child.name, child.cmd, out / f"{child.name}.log")
         if live_cmd is not None:
             kids.start("live", live_cmd, out / "live.log")
             print(f"spawn_cluster.py: live view: open ws://127.0.0.1:{args.live} in Foxglove "
@@ -474,9 +628,11 @@ def main(argv: list[str] | None = None) -> int:
                        out / "nodes.log")
         else:
             for s in sc.sysids:
-                kids.start(f"node{s}", [py, "-m", "apf_guidance.node.cli", "--sysid", str(s), "--log",
-                                        str(out / f"node_{s}.mcap"), *node_common], out / f"node_{s}.log")
-        n_nodes = len([n for n in kids.procs if n not in ("emulator", "live")])
+                cmd = [py, "-m", "apf_guidance.node.cli", "--sysid", str(s), "--log", str(out / f"node_{s}.mcap"),
+                       *(["--udp", str(netplan.node_port(s))] if netplan is not None else []), *node_common]
+                kids.start(f"node{s}", netplan.node_wrap(s, cmd) if netplan is not None else cmd,
+                           out / f"node_{s}.log")
+        n_nodes = len([n for n in kids.procs if n.startswith("node")])
         print(f"spawn_cluster.py: {n_nodes} guidance process(es) started", flush=True)
         last_print = time.monotonic()
         all_seen = False
@@ -514,10 +670,18 @@ def main(argv: list[str] | None = None) -> int:
         pass
     finally:
         signals.phase = "stopping"
-        kids.stop([n for n in kids.procs if n != "emulator"])
+        net_names = {c.name for c in net_kids}
+        kids.stop([n for n in kids.procs if n != "emulator" and n not in net_names])     # nodes first
+        kids.stop([n for n in kids.procs if n in net_names])
         if "emulator" in kids.procs:
             kids.stop(["emulator"])
         relay.close()
+        if back_home is not None:
+            back_home()
+        if network is not None:
+            failed = network.close()
+            if failed:
+                print(f"spawn_cluster.py: could not remove namespaces {failed}", file=sys.stderr)
         signals.phase = "report"
     try:
         return report(out, sc, args, progress, signals.first, stats_path, time.monotonic() - t_wall0, status)
@@ -539,6 +703,9 @@ def report(out: Path, sc, args, progress: Progress, interrupted: int | None, sta
         status_lines = [ln for ln in emu_log.splitlines() if ln.startswith("sim_autopilot t=")]
         rt = run_report.realtime_from_status_line(status_lines[-1] if status_lines else None, args.speedup) or rt
     print(rt.line)
+    if args.router or args.network == "netns":
+        for line in network_report(out, args):
+            print(line)
     ok: bool | None
     try:
         s, no_goal = summarize_run(out, sc)
