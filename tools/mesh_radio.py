@@ -85,12 +85,13 @@ def _parse_addr(text: str) -> tuple[str, int]:
 
 
 def gpi_time_s(data: bytes) -> float | None:
-    """time_boot_ms of the first frame, if it is a GLOBAL_POSITION_INT (its first payload field), in seconds."""
-    if len(data) >= 14 and data[0] == STX_V2:
-        if data[7] | (data[8] << 8) | (data[9] << 16) == MSG_GLOBAL_POSITION_INT and data[1] >= 4:
-            return int.from_bytes(data[10:14], "little") * 1e-3
-    elif len(data) >= 10 and data[0] == STX_V1 and data[5] == MSG_GLOBAL_POSITION_INT and data[1] >= 4:
-        return int.from_bytes(data[6:10], "little") * 1e-3
+    """time_boot_ms of the first frame, if it is a GLOBAL_POSITION_INT (its first payload field), in seconds.
+    MAVLink 2 drops trailing zero bytes of a payload: missing bytes are zeros."""
+    if len(data) >= 12 and data[0] == STX_V2:
+        if data[7] | (data[8] << 8) | (data[9] << 16) == MSG_GLOBAL_POSITION_INT:
+            return int.from_bytes(data[10:10 + min(4, data[1])], "little") * 1e-3
+    elif len(data) >= 8 and data[0] == STX_V1 and data[5] == MSG_GLOBAL_POSITION_INT:
+        return int.from_bytes(data[6:6 + min(4, data[1])], "little") * 1e-3
     return None
 
 
