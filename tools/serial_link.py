@@ -14,11 +14,15 @@ given). It runs in the flight controllers' namespace, where both FC_SIDE and OWN
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import selectors
 import signal
 import socket
 import sys
+import time
 from collections import Counter
+from pathlib import Path
 
 
 def _addr(text: str) -> tuple[str, int]:
@@ -72,16 +76,27 @@ class SerialLinks:
             except OSError:
                 self.counts["tx_errors"] += 1
 
-    def run(self, stop) -> None:
+    def run(self, stop, stats_file: Path | None = None) -> None:
         sel = selectors.DefaultSelector()
         for s in self.socks:
             sel.register(s, selectors.EVENT_READ)
+        next_stats = time.monotonic() + 1.0
         try:
             while not stop():
                 for key, _ in sel.select(0.2):
                     self.pump(key.fileobj)
+                if stats_file is not None and time.monotonic() >= next_stats:
+                    next_stats += 1.0
+                    self.write(stats_file)
         finally:
             sel.close()
+            if stats_file is not None:
+                self.write(stats_file)
+
+    def write(self, path: Path) -> None:
+        tmp = path.with_name(f".{path.name}.{os.getpid()}")
+        tmp.write_text(json.dumps(dict(self.counts) | {"cpu_s": time.process_time()}), encoding="utf-8")
+        os.replace(tmp, path)
 
     def close(self) -> None:
         for s in self.socks:
@@ -91,6 +106,7 @@ class SerialLinks:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--link", action="append", required=True, metavar="FC_SIDE,OWN,COMPANION")
+    ap.add_argument("--stats-file", type=Path, default=None, help="the counters (JSON, every second)")
     a = ap.parse_args(argv)
     try:
         links = [tuple(_addr(x) for x in spec.split(",")) for spec in a.link]
@@ -105,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(sig, lambda s, _f: stopping.append(s))
     print(f"serial_link.py: {len(links)} link(s) up", file=sys.stderr, flush=True)
     try:
-        sl.run(lambda: bool(stopping))
+        sl.run(lambda: bool(stopping), a.stats_file)
     finally:
         sl.close()
         print(f"serial_link.py: {dict(sl.counts)}", file=sys.stderr, flush=True)

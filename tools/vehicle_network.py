@@ -360,7 +360,8 @@ class ClusterNetwork:
         if lay is not None:
             links = [f"127.0.0.1:{self.base_port + s},{Layout.fc_line(s)[0]}:{FC_PORT},{Layout.fc_line(s)[1]}:{FC_PORT}"
                      for s in self.sysids]
-            kids.append(Child("serial", [py, str(tools / "serial_link.py"), *(x for lk in links for x in ("--link", lk))],
+            kids.append(Child("serial", [py, str(tools / "serial_link.py"), *(x for lk in links for x in ("--link", lk)),
+                                         "--stats-file", str(folder / "serial_link.json")],
                               "serial"))   # started from the flight controllers' namespace
         if self.radio:
             imp = self.impairment
