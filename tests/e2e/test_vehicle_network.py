@@ -1,7 +1,7 @@
 """Issue 11 items 1-2: the formation change with neighbours heard only through a MAVLink router per vehicle (the
 emulator's internal relay off), on loopback and in network namespaces with an impaired mesh and a partition.
 
-Six vehicles (tests/e2e/configs/net_six.yaml) at --speedup 0.5, so that six nodes, six routers, the radio and the
+Six vehicles (tests/e2e/configs/net_six.yaml) at --speedup 0.5 (APF_E2E_NET_SPEEDUP), so that six nodes, six routers, the radio and the
 emulator keep real time on two cores (the mesh delay is scaled to stay 50 +- 20 ms of vehicle time). The mesh is
 impaired by ``tc netem`` when the kernel has sch_netem and by tools/mesh_radio.py (user space) otherwise: the
 test ids say which. Ground truth is the emulator's (``truth:`` line). A run the emulator reports as not real time
@@ -33,7 +33,7 @@ NO_NETEM = vn.netem_unavailable_reason("net-") if NO_NETNS is None else NO_NETNS
 IMPAIRMENT = "netem" if NO_NETEM is None else "userspace-radio"
 needs_netns = pytest.mark.skipif(NO_NETNS is not None, reason=f"no network namespaces here: {NO_NETNS}")
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(400)]
-SPEEDUP = "0.5"
+SPEEDUP = os.environ.get("APF_E2E_NET_SPEEDUP", "0.5")      # e.g. 0.25 on a machine busy with other work
 
 
 def _children(out: Path) -> list[int]:
@@ -98,8 +98,8 @@ class Run:
         return rc
 
 
-def _flown(run: Run, prefix: str | None) -> str:
-    """The run's summary after the common checks: nothing left behind, real time (else skip), OK."""
+def _finished(run: Run, prefix: str | None) -> tuple[int, str]:
+    """Exit status and output, after checking that no process and no namespace is left behind."""
     rc = run.finish()
     text = run.text()
     left = _children(run.out)
@@ -111,13 +111,17 @@ def _flown(run: Run, prefix: str | None) -> str:
     assert left == [], f"processes survived spawn_cluster: {left}"
     if prefix is not None:
         assert vn.leftover_namespaces(prefix) == [], "namespaces survived spawn_cluster"
+    assert "Traceback" not in text, text[-4000:]
+    assert "neighbour relay off" in text
+    return rc, text
+
+
+def _verdict(rc: int, text: str) -> None:
+    """Real time (else skip: the flight's numbers say nothing), then every vehicle arrived, 0 collisions."""
     if rc == 3:
         pytest.skip("not real time: " + next((ln for ln in text.splitlines() if ln.startswith("emulator lag")), "?"))
-    assert "Traceback" not in text, text[-4000:]
     assert rc == 0, text[-4000:]
     assert "truth: 0 collisions" in text and "arrived 6/6" in text, text[-4000:]
-    assert "neighbour relay off" in text
-    return text
 
 
 def _radio_numbers(text: str) -> tuple[float, float, float, float]:
@@ -128,30 +132,33 @@ def _radio_numbers(text: str) -> tuple[float, float, float, float]:
 
 
 def test_formation_change_through_a_router_per_vehicle_on_loopback(tmp_path):
-    text = _flown(Run(tmp_path / "run", "--router"), None)
+    rc, text = _finished(Run(tmp_path / "run", "--router"), None)
     assert "one tools/mavlink_router.py per vehicle" in text or "mavlink-routerd" in text
     assert re.search(r"routers \(tools/mavlink_router.py, 6\): frames in [1-9]", text) or "mavlink-routerd" in text
+    _verdict(rc, text)
 
 
 @needs_netns
 @pytest.mark.parametrize("impairment", [IMPAIRMENT])
 def test_formation_change_in_namespaces_with_5pc_loss_and_50ms_jitter(tmp_path, impairment):
-    text = _flown(Run(tmp_path / "run", "--network", "netns", "--netns-prefix", "net-a", "--mesh-loss", "0.05",
-                      "--mesh-delay-ms", "50", "--mesh-jitter-ms", "20"), "net-a")
+    rc, text = _finished(Run(tmp_path / "run", "--network", "netns", "--netns-prefix", "net-a", "--mesh-loss", "0.05",
+                             "--mesh-delay-ms", "50", "--mesh-jitter-ms", "20"), "net-a")
     if impairment == "userspace-radio":
-        loss, d_min, d_med, d_max = _radio_numbers(text)
+        assert "impairment by: tools/mesh_radio.py (user space)" in text
+        loss, d_min, d_med, _ = _radio_numbers(text)
         assert 3.0 < loss < 7.0, text[-2000:]
         assert 29 <= d_min and 45 <= d_med <= 58, text[-2000:]        # 50 +- 20 ms asked, plus scheduling
     else:
         assert "impairment by: tc netem" in text
+    _verdict(rc, text)
 
 
 @needs_netns
 def test_a_partitioned_vehicle_holds_and_rejoins_without_collision(tmp_path):
     """Vehicle 2 cut off the mesh for 5 s of vehicle time while the block flies: it hears nobody, nobody hears it;
     it and the neighbours within its reach brake and hold (the stale-neighbour rule), and fly on once it is heard."""
-    text = _flown(Run(tmp_path / "run", "--network", "netns", "--netns-prefix", "net-b", "--mesh-loss", "0.05",
-                      "--mesh-delay-ms", "50", "--mesh-jitter-ms", "20", "--partition", "2@20+5"), "net-b")
+    rc, text = _finished(Run(tmp_path / "run", "--network", "netns", "--netns-prefix", "net-b", "--mesh-loss", "0.05",
+                             "--mesh-delay-ms", "50", "--mesh-jitter-ms", "20", "--partition", "2@20+5"), "net-b")
     assert re.search(r"dropped by partition [1-9]\d* \(sysid 2 cut off 20\.\d-2[45]\.\d s\)", text), text[-2000:]
     log2 = (tmp_path / "run" / "node_2.log").read_text()
     held = log2.index("braking to hold")
@@ -161,6 +168,7 @@ def test_a_partitioned_vehicle_holds_and_rejoins_without_collision(tmp_path):
     others = [s for s in (1, 3, 4, 5, 6) if re.search(r"neighbour\(s\) [0-9, ]*\b2\b[0-9, ]* not heard",
                                                        (tmp_path / "run" / f"node_{s}.log").read_text())]
     assert others, "no other node held for the cut-off vehicle"
+    _verdict(rc, text)
 
 
 @needs_netns
