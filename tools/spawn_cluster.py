@@ -434,6 +434,8 @@ def start_network(plan, args, out: Path, py: str):
         want = args.mesh_impairment
         if want == "netem" and why_no_netem:
             raise NetworkError(f"--mesh-impairment netem: {why_no_netem}")
+        if want == "netem" and plan.impairment.partitions:
+            raise NetworkError("--mesh-impairment netem cannot schedule --partition; use userspace (or auto)")
         use_netem = (plan.impairment.active and why_no_netem is None and want != "userspace"
                      and not plan.impairment.partitions)
         plan = dataclasses.replace(plan, netem=use_netem)
@@ -510,7 +512,7 @@ def network_report(out: Path, args) -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    from gcs_relay import GcsRelay, parse_address
+    from gcs_relay import parse_address
 
     from apf_guidance.scenario import ScenarioError, load_scenario
     from sim_autopilot import flavours
@@ -562,13 +564,41 @@ def main(argv: list[str] | None = None) -> int:
     network = None          # the namespaces, removed in the finally below
     back_home = None        # returns this thread to the host's namespace
     net_kids: list = []
+    old_mask = None
+
+    def teardown_network() -> None:
+        nonlocal network, back_home
+        if back_home is not None:
+            back_home()
+            back_home = None
+        if network is not None:
+            failed = network.close()
+            network = None
+            if failed:
+                print(f"spawn_cluster.py: could not remove namespaces {failed}", file=sys.stderr)
+
     if netplan is not None:
+        # no stop signal may land between building the namespaces and the try that removes them: held until then
+        old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, SIGNALS)
         try:
             network, back_home, net_kids, netplan = start_network(netplan, args, out, py)
         except Exception as err:  # noqa: BLE001 - a network that cannot be built: say why, leave nothing behind
+            signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
             print(f"spawn_cluster.py: cannot build the vehicle network: {err}", file=sys.stderr)
             return 1
         print(f"spawn_cluster.py: {describe_network(netplan, args)}", flush=True)
+    try:
+        return _fly(args, sc, out, py, kids, gcs_addrs, stats_path, timeout_sim, tty, netplan, net_kids, old_mask,
+                    teardown_network)
+    finally:
+        teardown_network()
+
+
+def _fly(args, sc, out, py, kids, gcs_addrs, stats_path, timeout_sim, tty, netplan, net_kids, old_mask,
+         teardown_network) -> int:
+    """Start the children, follow the flight, stop everything, report (the vehicle network is already built)."""
+    from gcs_relay import GcsRelay
+
     live_cmd = None
     if args.live is not None:   # the live view hears the cluster as one more ground station of the relay
         live_port = free_udp_port()
@@ -601,6 +631,8 @@ def main(argv: list[str] | None = None) -> int:
         return bool(progress.heartbeats)
 
     try:
+        if old_mask is not None:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)    # a held signal lands here: Interrupted
         for child in net_kids:         # the routers (and radio, serial lines) before the emulator starts sending
             kids.start(child.name, child.cmd, out / f"{child.name}.log")
         if live_cmd is not None:
@@ -676,12 +708,7 @@ def main(argv: list[str] | None = None) -> int:
         if "emulator" in kids.procs:
             kids.stop(["emulator"])
         relay.close()
-        if back_home is not None:
-            back_home()
-        if network is not None:
-            failed = network.close()
-            if failed:
-                print(f"spawn_cluster.py: could not remove namespaces {failed}", file=sys.stderr)
+        teardown_network()
         signals.phase = "report"
     try:
         return report(out, sc, args, progress, signals.first, stats_path, time.monotonic() - t_wall0, status)
