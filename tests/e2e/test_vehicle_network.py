@@ -119,7 +119,8 @@ def _finished(run: Run, prefix: str | None) -> tuple[int, str]:
 def _verdict(rc: int, text: str) -> None:
     """Real time (else skip: the flight's numbers say nothing), then every vehicle arrived, 0 collisions."""
     if rc == 3:
-        pytest.skip("not real time: " + next((ln for ln in text.splitlines() if ln.startswith("emulator lag")), "?"))
+        pytest.skip(" | ".join(ln for ln in text.splitlines()
+                               if ln.startswith(("not real time", "emulator lag", "nodes' pace"))) or "not real time")
     assert rc == 0, text[-4000:]
     assert "truth: 0 collisions" in text and "arrived 6/6" in text, text[-4000:]
 
