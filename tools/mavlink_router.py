@@ -10,8 +10,8 @@ receivers):
 
 * each frame goes to every endpoint except the one it came from;
 * never to an endpoint behind which its source (system, component) was seen (no loops, no echoes);
-* a frame with a target system > 0 only to endpoints behind which that system was seen (the target component,
-  when that exact pair was seen, also passes);
+* a frame with a target system > 0 only to endpoints behind which that system was seen (any of its components:
+  mavlink-router's rule too, so a command for a component not heard yet still reaches its system);
 * the filters of the configuration: ``AllowMsgIdOut``, ``BlockMsgIdOut``, ``AllowSrcSysOut``, ``BlockSrcSysOut``,
   ``AllowSrcCompOut``, ``BlockSrcCompOut`` and the same with ``In`` (on what an endpoint receives).
 
@@ -189,7 +189,7 @@ class Router:
             for k, e in enumerate(eps):
                 if e is src or key in e.sys_comps:
                     continue
-                if targeted and f.target_sys not in e.systems and (f.target_sys, f.target_comp) not in e.sys_comps:
+                if targeted and f.target_sys not in e.systems:
                     continue
                 if not e.conf.out.passes(f.msgid, f.sysid, f.compid):
                     e.stats["filtered_out"] += 1
