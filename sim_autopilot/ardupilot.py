@@ -62,6 +62,10 @@ DATA_STREAMS = {M.MAV_DATA_STREAM_EXTENDED_STATUS: (M.MAVLINK_MSG_ID_SYS_STATUS,
                 M.MAV_DATA_STREAM_EXTRA3: (M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,)}
 
 
+# never forwarded by MAVLink_routing (ADS-B has its own stream rate)
+NOT_ROUTED = frozenset({M.MAVLINK_MSG_ID_RADIO, M.MAVLINK_MSG_ID_RADIO_STATUS, M.MAVLINK_MSG_ID_ADSB_VEHICLE})
+
+
 @register
 class ArduPilotAutopilot(Autopilot):
     flavor = "ardupilot"
@@ -96,6 +100,21 @@ class ArduPilotAutopilot(Autopilot):
 
     def offboard_timeout_s(self) -> float:
         return self.params["GUID_TIMEOUT"]
+
+    def forwards_to_gcs(self, msgid: int, target_system: int, target_component: int,
+                        gcs_seen: set[tuple[int, int]]) -> bool:
+        """MAVLink_routing::check_and_forward: only onto a link with a learned route (something heard on
+        it); RADIO, RADIO_STATUS and ADSB_VEHICLE never; a HEARTBEAT to every active link; a broadcast
+        (no target, or 0) always; a message for another system if that system was heard on the link, for
+        this system if the target component was. No SERIALn_OPTIONS private links are modelled."""
+        if not gcs_seen or msgid in NOT_ROUTED:
+            return False
+        if msgid == M.MAVLINK_MSG_ID_HEARTBEAT or target_system in (-1, 0):
+            return True
+        if target_system != self.sysid:
+            return any(s == target_system for s, _ in gcs_seen)
+        return any(s == target_system and (target_component in (-1, 0) or c == target_component)
+                   for s, c in gcs_seen)
 
     def __init__(self, sysid: int, **kw) -> None:
         super().__init__(sysid, **kw)

@@ -129,6 +129,13 @@ class Autopilot:
         """SET_MESSAGE_INTERVAL of a streamable id that the flavour still refuses (FAILED)."""
         return False
 
+    def forwards_to_gcs(self, msgid: int, target_system: int, target_component: int,
+                        gcs_seen: set[tuple[int, int]]) -> bool:
+        """Whether the firmware's MAVLink routing passes a message that arrived on the companion (guidance)
+        link on to the GCS link. ``target_*`` -1: the message has no such field; ``gcs_seen``: the (sysid,
+        compid) heard on the GCS link so far. Generic: no forwarding (routing.py, px4.py, ardupilot.py)."""
+        return False
+
     def offboard_timeout_s(self) -> float:
         """How long an external setpoint stays valid (COM_OF_LOSS_T, GUID_TIMEOUT): the emulator never
         applies one that waited longer than this since it was received."""

@@ -153,6 +153,7 @@ class Intake:
         if m.get_srcSystem() == v.sysid and m.get_srcComponent() == 1:
             v.stats["own_echo"] += 1
             return
+        emu.router.observe(v, m, peer)   # the GCS link's sources; the companion's messages the firmware forwards
         if hasattr(m, "target_system") and not emu.router.target_ok(v, m, peer, extra):
             return
         if emu.router.duplicate(v, m, peer):

@@ -99,7 +99,28 @@ class Px4Autopilot(Autopilot):
         return {"MAV_SYS_ID": float(sysid), "COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 4.0 if failsafe_action == "land" else 0.0,
                 "COM_DISARM_PRFLT": 10.0, "COM_DISARM_LAND": 2.0, "MIS_TAKEOFF_ALT": 2.5,
                 "MPC_TKO_SPEED": 1.5, "MPC_LAND_SPEED": 0.7, "RTL_RETURN_ALT": 30.0,
-                "MPC_XY_VEL_MAX": 12.0, "MPC_ACC_HOR_MAX": 3.0, "MPC_TILTMAX_AIR": 45.0, "MPC_JERK_MAX": 8.0}
+                "MPC_XY_VEL_MAX": 12.0, "MPC_ACC_HOR_MAX": 3.0, "MPC_TILTMAX_AIR": 45.0, "MPC_JERK_MAX": 8.0,
+                # forwarding on the GCS (0) and companion (1) links: on, as SITL starts both UDP links with -f;
+                # a flight controller's stock MAV_1_FORWARD is 0 (module.yaml default [1, 0, 0])
+                "MAV_0_FORWARD": 1.0, "MAV_1_FORWARD": 1.0, "MAV_HB_FORW_EN": 1.0}
+
+    def forwards_to_gcs(self, msgid: int, target_system: int, target_component: int,
+                        gcs_seen: set[tuple[int, int]]) -> bool:
+        """PX4's Mavlink::forward_message: only if the receiving instance forwards (MAV_1_FORWARD) and the
+        GCS instance does too (MAV_0_FORWARD); never a message only for this autopilot (sysid, 1), a
+        HEARTBEAT only with MAV_HB_FORW_EN; and only if the GCS instance has seen the target component
+        (a broadcast: any component). A missing target field counts as 0."""
+        p = self.params
+        if not (p["MAV_1_FORWARD"] and p["MAV_0_FORWARD"]):
+            return False
+        ts, tc = max(target_system, 0), max(target_component, 0)
+        if ts == self.sysid and tc == 1:
+            return False
+        if msgid == M.MAVLINK_MSG_ID_HEARTBEAT and not p["MAV_HB_FORW_EN"]:
+            return False
+        if ts == 0:
+            return bool(gcs_seen)
+        return any(s == ts and (tc == 0 or c == tc) for s, c in gcs_seen)
 
     def interval_refused(self, msgid: int, response_target: float) -> bool:
         """PX4 refuses to change HEARTBEAT and any response target (param7) other than 0."""

@@ -1,6 +1,7 @@
 """Where messages go: the two peers of each vehicle (its guidance node and the ground station), addressing
-rules for what comes in, routing of ground-station messages to sibling vehicles, duplicate copies, and the
-neighbour relay that stands in for a MAVLink router.
+rules for what comes in, routing of ground-station messages to sibling vehicles, the firmware's forwarding
+of the companion's messages to the ground station, duplicate copies, and the neighbour relay that stands
+in for a MAVLink router.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ COMMAND_IDS = (M.MAVLINK_MSG_ID_COMMAND_LONG, M.MAVLINK_MSG_ID_COMMAND_INT)
 # vehicle again within this much emulator time is the router's duplicate, not a new command (see dedupe).
 DUPLICATE_WINDOW_S = 1.0
 RELAY_DATAGRAM_BYTES = 1400
+_NOTHING: frozenset = frozenset()
 
 
 class Router:
@@ -30,6 +32,7 @@ class Router:
 
     def __init__(self, emu: Emulator) -> None:
         self.emu = emu
+        self.gcs_seen: dict[int, set[tuple[int, int]]] = {}  # vehicle index -> (sysid, compid) heard on its GCS link
 
     # ------------------------------------------------------------------ out
     def send(self, v: Vehicle, peer: int, msg) -> None:
@@ -97,6 +100,26 @@ class Router:
         for v in emu.vehicles:
             for m in msgs:
                 self.send_all(v, m)
+
+    # ------------------------------------------------------------------ forwarding
+    def observe(self, v: Vehicle, m, peer: int) -> None:
+        """Every message ``v`` receives (not its own echo): what the GCS link carries is learnt (as PX4's
+        component_was_seen and ArduPilot's routing table do); what the companion sends is passed on to the
+        GCS link, byte for byte (its own source, sequence and signature), when the flavour's firmware would
+        forward it (``Autopilot.forwards_to_gcs``: DEBUG_VECT, STATUSTEXT, NAMED_VALUE_*, its HEARTBEAT;
+        never what is only for this autopilot, such as its setpoints)."""
+        if peer == PEER_GCS:
+            seen = self.gcs_seen.get(v.i)
+            if seen is None:
+                seen = self.gcs_seen[v.i] = set()
+            seen.add((m.get_srcSystem(), m.get_srcComponent()))
+            return
+        if v.endpoint is None or not v.ap.forwards_to_gcs(m.get_msgId(), getattr(m, "target_system", -1),
+                                                          getattr(m, "target_component", -1),
+                                                          self.gcs_seen.get(v.i, _NOTHING)):
+            return
+        v.endpoint.send(bytes(m.get_msgbuf()), v.peers[PEER_GCS])
+        v.stats["forwarded_to_gcs"] += 1
 
     # ------------------------------------------------------------------ in
     def destination(self, v: Vehicle, m, peer: int) -> Vehicle | None:

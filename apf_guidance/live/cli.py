@@ -17,6 +17,7 @@ import time
 from collections.abc import Sequence
 
 DEFAULT_PORT = 8765
+HEARTBEAT_PERIOD_S = 1.0   # the view's own GCS HEARTBEAT, as any ground station sends it
 LAYOUT = "configs/foxglove/cluster_layout.json"
 
 
@@ -110,6 +111,7 @@ async def run(args: argparse.Namespace) -> int:
     static_period_s = 5.0
     last_static = -1e18
     last_trails = -1e18
+    last_heartbeat = -1e18
     t_end = None if args.duration is None else time.monotonic() + args.duration
     try:
         while not stop.is_set() and (t_end is None or time.monotonic() < t_end):
@@ -121,6 +123,9 @@ async def run(args: argparse.Namespace) -> int:
                 last_static = now
                 server.log("/tf", scene.tf(t_ns), t_ns)
                 server.log("/scene/scenario", scene.static_scene(scenario, t_ns), t_ns)
+            if now - last_heartbeat >= HEARTBEAT_PERIOD_S:
+                last_heartbeat = now
+                listener.heartbeat()
             frame = picture.frame(now)
             server.log("/scene/vehicles", scene.vehicles_scene(frame, t_ns, diameter), t_ns)
             server.log("/scene/formation", scene.formation_scene(frame, t_ns), t_ns)

@@ -31,6 +31,12 @@ def make_mav() -> mavlink.MAVLink:
     return mav
 
 
+def gcs_heartbeat(mav: mavlink.MAVLink) -> bytes:
+    """A ground station's HEARTBEAT (MAV_TYPE_GCS, no autopilot), packed."""
+    return mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                mavlink.MAV_STATE_ACTIVE).pack(mav)
+
+
 def parse_udpin(connect: str) -> tuple[str, int] | None:
     """(host, port) of ``udpin:HOST:PORT``, or None for another connection string; ValueError if malformed."""
     if not connect.startswith("udpin:"):
@@ -92,6 +98,20 @@ class UdpListener:
             self.addr_of[m.get_srcSystem()] = addr
             self._on_message(m)
 
+    def heartbeat(self) -> None:
+        """The ground station's HEARTBEAT to every address a vehicle was heard from (as QGroundControl and
+        MAVProxy send theirs): the autopilots forward their companions' messages (the nodes' HEARTBEAT,
+        DEBUG_VECT, STATUSTEXT) only onto a link on which they have heard someone."""
+        if self._transport is None:
+            return
+        buf = gcs_heartbeat(self.mav)
+        for addr in set(self.addr_of.values()):
+            try:
+                self._transport.sendto(buf, addr)
+                self.tx_messages += 1
+            except OSError:
+                pass
+
     def send(self, msg: Any, sysid: int) -> None:
         addr = self.addr_of.get(sysid)
         if addr is None or self._transport is None:
@@ -148,6 +168,16 @@ class MavutilListener:
 
         self._thread = threading.Thread(target=reader, name="live-mavlink", daemon=True)
         self._thread.start()
+
+    def heartbeat(self) -> None:
+        """The ground station's HEARTBEAT on the connection (see :meth:`UdpListener.heartbeat`)."""
+        if self._conn is None:
+            return
+        try:
+            self._conn.write(gcs_heartbeat(self.mav))
+            self.tx_messages += 1
+        except Exception:
+            pass
 
     def send(self, msg: Any, sysid: int) -> None:
         if self._conn is None:

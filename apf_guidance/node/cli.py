@@ -81,6 +81,17 @@ def port_number(text: str) -> int:
     return port
 
 
+def rate_hz(text: str) -> float:
+    """An argparse type: a rate in Hz, >= 0 (0: off)."""
+    try:
+        hz = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a rate; give a number of Hz >= 0 (0: off)") from None
+    if not 0 <= hz < float("inf"):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a rate; give a number of Hz >= 0 (0: off)")
+    return hz
+
+
 def check_connect(url: str) -> str:
     """``url`` if pymavlink can open it as given, else ValueError naming what is wrong and a fix.
 
@@ -162,6 +173,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--compid", type=int, default=191,
                     help="the node's own MAVLink component id (191 = MAV_COMP_ID_ONBOARD_COMPUTER)")
     ap.add_argument("--no-statustext", action="store_true", help="do not send STATUSTEXT reports")
+    ap.add_argument("--debug-vectors", type=rate_hz, default=5.0, metavar="HZ",
+                    help="send the command's attraction, repulsion and safety parts (DEBUG_VECT APF_ATT, APF_REP, "
+                         "APF_SAF, NED m/s^2) with the setpoints, at most HZ per second (default 5; 0: off); the "
+                         "live view draws them as arrows")
     ap.add_argument("--duration", type=float, default=None, metavar="S",
                     help="stop cleanly after this many wall-clock seconds (default: run until SIGINT/SIGTERM)")
     ap.add_argument("-v", "--verbose", action="count", default=0,
@@ -235,7 +250,8 @@ async def run_nodes(args: argparse.Namespace, sysids: list[int], scenario, cfg) 
                 flag = "--udp PORT" if args.udp is not None else "--base-port"
             settings = NodeSettings(sysid=sid, connect=url, baud=args.baud, compid=args.compid, arm=args.arm,
                                     takeoff_alt_m=args.takeoff_alt, flavor=args.flavor,
-                                    log_path=None, statustext=not args.no_statustext)
+                                    log_path=None, statustext=not args.no_statustext,
+                                    debug_vect_hz=args.debug_vectors)
             lp = _log_path(args.log, sid, many, started_utc)
             writer = None
             if lp is not None:

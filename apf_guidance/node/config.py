@@ -79,3 +79,4 @@ class NodeSettings:
     flavor: str = "auto"           # auto: from the HEARTBEAT's autopilot field; else a name in flavours.py (CLI-checked)
     log_path: str | None = None
     statustext: bool = True        # report events to the GCS with STATUSTEXT
+    debug_vect_hz: float = 5.0     # DEBUG_VECT APF_ATT/APF_REP/APF_SAF per second with the setpoints (0: off)

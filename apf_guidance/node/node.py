@@ -34,6 +34,7 @@ from .autopilot_limits import AutopilotLimits
 from .autopilot_setup import AutopilotRequests, decide_limits
 from .commands import Commander
 from .config import GuidanceSection, NodeSettings
+from .debug_vectors import DebugVectors
 from .flavours import REGISTRY
 from .link import Link, mavlink
 from .mission import Mission
@@ -122,6 +123,9 @@ class GuidanceNode:
         # a fraction of a period: the phases differ by sysid, so the nodes of one process spread their work
         self._log_count = self.sysid % cfg.log_every
         self._phase = (self.sysid % 50) / 50.0
+        # the command's attraction/repulsion/safety parts for the ground station (DEBUG_VECT), None: off
+        self.debug_vectors = (DebugVectors(link.mav, link.send, self.params.mass_kg, settings.debug_vect_hz,
+                                           self.sysid) if settings.debug_vect_hz > 0 else None)
 
     # ------------------------------------------------------------------------------------- reporting
     def now_s(self) -> float | None:
@@ -318,6 +322,8 @@ class GuidanceNode:
             if last is not None:
                 self._max_gap_s = max(self._max_gap_s, now - last)
             self._last_sp_t = now
+            if self.debug_vectors is not None:
+                self.debug_vectors.after_tick(now, res, row)
         else:
             self._stream_since = None
         self.stats.ticks += 1
