@@ -1,5 +1,5 @@
-"""The paper's figures from arrays: 3D trajectories (equal axes), a top view, distance-over-time plots
-(matplotlib, Agg).
+"""The paper's figures from arrays: 3D trajectories (equal axes), a top view, distance-over-time plots,
+speed and acceleration over time (matplotlib, Agg).
 
 Inputs are NED metres (z down), as logged; plots are drawn in a right-handed east / north / altitude
 frame (altitude = -down) so "up" is up. Nothing here reads files or runs the simulation: callers pass
@@ -238,15 +238,72 @@ def distance_over_time(t_s: np.ndarray, distance_m: np.ndarray, *, rho0_m: float
     return fig
 
 
+def speed_and_acceleration(t_s: np.ndarray, vel_ned_mps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(K,N) speed |v| and acceleration |dv/dt| per UAV; the acceleration from the velocity's central
+    differences in time (what the vehicle did, not what it was told), NaN where a sample is missing."""
+    t = np.asarray(t_s, float)
+    v = np.asarray(vel_ned_mps, float).reshape(len(t), -1, 3)
+    speed = np.linalg.norm(v, axis=2)
+    if len(t) < 2:
+        return speed, np.full_like(speed, np.nan)
+    acc = np.gradient(v, t, axis=0)
+    return speed, np.linalg.norm(acc, axis=2)
+
+
+def speed_accel_over_time(t_s: np.ndarray, vel_ned_mps: np.ndarray, *, v_max_mps: float | None,
+                          a_max_mps2: float | None, title: str, sysids: Sequence[int] | None = None) -> Figure:
+    """Per-UAV speed |v| (top) and acceleration |a| (bottom) over time with the v_max and a_max lines."""
+    t = np.asarray(t_s, float)
+    speed, acc = speed_and_acceleration(t, vel_ned_mps)
+    n = speed.shape[1]
+    s = _stride(len(t))
+    if s > 1:   # strided, each block drawn as its maximum: a peak above a limit is never hidden
+        blocks = -(-len(t) // s)
+
+        def peak(a: np.ndarray) -> np.ndarray:
+            padded = np.full((blocks * s, n), -np.inf)
+            padded[:len(t)] = np.where(np.isnan(a), -np.inf, a)
+            m = padded.reshape(blocks, s, n).max(axis=1)
+            return np.where(np.isfinite(m), m, np.nan)
+
+        speed, acc, t = peak(speed), peak(acc), t[::s]
+    fig, (ax_v, ax_a) = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
+    cmap = plt.get_cmap("viridis" if n > 10 else "tab10")
+    for i in range(n):
+        colour = cmap(i / max(n - 1, 1)) if n > 10 else cmap(i % 10)
+        label = f"UAV {sysids[i]}" if sysids is not None and n <= 10 else None
+        ax_v.plot(t, speed[:, i], lw=0.9, color=colour, label=label)
+        ax_a.plot(t, acc[:, i], lw=0.9, color=colour)
+    for ax, limit, name, unit, data in ((ax_v, v_max_mps, "v_max", "m/s", speed),
+                                        (ax_a, a_max_mps2, "a_max", "m/s^2", acc)):
+        if limit is not None:
+            ax.axhline(limit, color="red", ls="--", lw=1.2, label=f"{name} = {limit:g} {unit}")
+        finite = data[np.isfinite(data)]
+        top = max(float(finite.max()) if finite.size else 0.0, limit or 0.0)
+        ax.set_ylim(0.0, top * 1.15 if top > 0 else 1.0)
+        ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(loc="upper right", fontsize=7, ncol=2)
+    ax_v.set_ylabel("speed |v| (m/s)")
+    ax_a.set_ylabel("acceleration |a| (m/s^2)")
+    ax_a.set_xlabel("time (s)")
+    ax_v.set_title(title)
+    fig.tight_layout()
+    return fig
+
+
 def save_run_figures(out_dir: str | Path, t_s: np.ndarray, pos_ned_m: np.ndarray, *,
                      obstacles: ObstacleSet | None, threats_ned_m: np.ndarray | None,
                      threat_radii_m: np.ndarray | None, rho0_m: float, body_size_m: float,
                      sysids: Sequence[int] | None = None, goals_ned_m: np.ndarray | None = None,
-                     name: str = "run", dpi: int = 110) -> list[Path]:
+                     name: str = "run", dpi: int = 110, vel_ned_mps: np.ndarray | None = None,
+                     v_max_mps: float | None = None, a_max_mps2: float | None = None) -> list[Path]:
     """Write the run's figures as PNGs into ``out_dir`` and return their paths.
 
     Always the 3D trajectories (equal axes) and their top view with formation snapshots, and the UAV-UAV
-    nearest-neighbour distance (collision line: the body size c); the UAV-obstacle and UAV-threat clearances (collision line c/2) when there are any.
+    nearest-neighbour distance (collision line: the body size c); the UAV-obstacle and UAV-threat clearances
+    (collision line c/2) when there are any; speed and acceleration over time (v_max, a_max lines) when
+    there are two samples or more (velocities from ``vel_ned_mps``, else from the positions).
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -268,6 +325,11 @@ def save_run_figures(out_dir: str | Path, t_s: np.ndarray, pos_ned_m: np.ndarray
             t_s, uav_threat_clearance(pos_ned_m, threats_ned_m, threat_radii_m), rho0_m=rho0_m,
             collision_m=body_size_m / 2, ylabel="clearance to nearest threat (m)",
             title=f"{name}: UAV-threat clearance", sysids=sysids)))
+    if len(t_s) >= 2:
+        vel = vel_ned_mps if vel_ned_mps is not None else np.gradient(np.asarray(pos_ned_m, float),
+                                                                      np.asarray(t_s, float), axis=0)
+        figs.append(("speed_accel", speed_accel_over_time(t_s, vel, v_max_mps=v_max_mps, a_max_mps2=a_max_mps2,
+                                                          title=f"{name}: speed and acceleration", sysids=sysids)))
     paths = []
     for stem, fig in figs:
         p = out / f"{stem}.png"

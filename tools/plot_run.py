@@ -15,7 +15,7 @@ from apf_guidance.version import VersionAction
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    ap = argparse.ArgumentParser(description="Redraw the 3D trajectory and distance figures from a run log "
+    ap = argparse.ArgumentParser(description="Redraw the 3D trajectory, distance, speed and acceleration figures from a run log "
                                              "(a .mcap file, or a folder whose *.mcap files are merged).")
     ap.add_argument("--version", action=VersionAction)
     ap.add_argument("run", type=Path, help="RUN.mcap, or RUN_DIR holding one or more .mcap logs")
@@ -52,6 +52,8 @@ def main(argv: list[str] | None = None) -> int:
     defaults = ApfParams()
     rho0 = float(params.get("rho0_m", defaults.rho0_m))
     body = float(params.get("body_size_m", defaults.body_size_m))
+    v_max = float(params.get("v_max_mps", defaults.v_max_mps))
+    a_max = float(params.get("a_max_mps2", defaults.a_max_mps2))
     name = (run.scenario or {}).get("name", args.run.stem)
     goals = None
     finite = np.flatnonzero(np.all(np.isfinite(run.goal_ned_m.reshape(len(run.t_s), -1)), axis=1))
@@ -62,7 +64,8 @@ def main(argv: list[str] | None = None) -> int:
     paths = save_run_figures(out, run.t_s, run.pos_ned_m, obstacles=run.obstacles(),
                              threats_ned_m=run.threats_ned_m, threat_radii_m=run.threat_radii_m, rho0_m=rho0,
                              body_size_m=body, sysids=run.sysids, goals_ned_m=goals,
-                             name=f"{name} [{label}]", dpi=args.dpi)
+                             name=f"{name} [{label}]", dpi=args.dpi, vel_ned_mps=run.vel_ned_mps,
+                             v_max_mps=v_max, a_max_mps2=a_max)
     cut = sorted(name for name, complete in run.complete.items() if not complete)
     if cut:
         print(f"note: {', '.join(cut)} end(s) without the MCAP footer (writer killed?); read up to the last "

@@ -55,7 +55,9 @@ def _figures(out: Path, sc: Scenario, log) -> list[Path]:
     radii = np.array([th.radius_m for th in sc.threats])
     return save_run_figures(out, log.t_s, log.pos_ned_m, obstacles=sc.obstacles, threats_ned_m=log.threats_ned_m,
                             threat_radii_m=radii, rho0_m=p.rho0_m, body_size_m=p.body_size_m, sysids=sc.sysids,
-                            goals_ned_m=log.goal_ned_m[-1], name=f"{sc.name} ({p.variant})")
+                            goals_ned_m=log.goal_ned_m[-1], name=f"{sc.name} ({p.variant})",
+                            vel_ned_mps=log.vel_ned_mps, v_max_mps=p.v_max_mps,
+                            a_max_mps2=p.a_max_mps2)
 
 
 class _FigureJob:

@@ -47,7 +47,7 @@ def test_save_run_figures_writes_nonempty_pngs(tmp_path, tiny_run):
                                      threat_radii_m=np.array([0.5]), rho0_m=2.0, body_size_m=0.5,
                                      sysids=(1, 2, 3), goals_ned_m=pos[-1], name="tiny")
     assert [p.name for p in paths] == ["trajectories_3d.png", "trajectories_top.png", "uav_uav_distance.png",
-                                       "uav_obstacle_clearance.png", "uav_threat_clearance.png"]
+                                       "uav_obstacle_clearance.png", "uav_threat_clearance.png", "speed_accel.png"]
     for p in paths:
         data = p.read_bytes()
         assert data[:8] == PNG_MAGIC and len(data) > 10_000
@@ -59,7 +59,7 @@ def test_lone_uav_without_obstacles_gets_only_the_trajectory(tmp_path):
     pos[:, 0, 0] = t
     paths = figures.save_run_figures(tmp_path, t, pos, obstacles=None, threats_ned_m=None, threat_radii_m=None,
                                      rho0_m=2.0, body_size_m=0.5)
-    assert [p.name for p in paths] == ["trajectories_3d.png", "trajectories_top.png"]
+    assert [p.name for p in paths] == ["trajectories_3d.png", "trajectories_top.png", "speed_accel.png"]
 
 
 def test_3d_plot_draws_altitude_up(tiny_run):
@@ -102,3 +102,34 @@ def test_long_distance_series_keep_their_minimum():
     fig = figures.distance_over_time(t, d, rho0_m=2.0, collision_m=0.5, ylabel="d", title="x")
     y = fig.axes[0].get_lines()[0].get_ydata()
     assert len(y) <= 1500 and np.min(y) == pytest.approx(0.2)
+
+
+def test_speed_and_acceleration_of_a_known_motion():
+    """North at v = 2 t (a = 2 m/s^2) then constant 4 m/s: |v| and |a| per UAV, from the velocities."""
+    t = np.arange(0, 401) * 0.01
+    v = np.zeros((len(t), 2, 3))
+    v[:, 0, 0] = np.minimum(2.0 * t, 4.0)
+    v[:, 1, 1] = -1.5                        # the second UAV flies west at a constant 1.5 m/s
+    speed, acc = figures.speed_and_acceleration(t, v)
+    np.testing.assert_allclose(speed[:, 0], np.minimum(2.0 * t, 4.0))
+    np.testing.assert_allclose(speed[:, 1], 1.5)
+    inside = (t > 0.05) & (t < 1.95)
+    np.testing.assert_allclose(acc[inside, 0], 2.0, atol=1e-9)
+    np.testing.assert_allclose(acc[t > 2.05, 0], 0.0, atol=1e-9)
+    np.testing.assert_allclose(acc[:, 1], 0.0, atol=1e-9)
+
+
+def test_speed_accel_figure_draws_each_uav_and_the_limit_lines():
+    t = np.arange(0, 3001) * 0.01            # longer than the figure's sample budget: strided by block maxima
+    v = np.zeros((len(t), 3, 3))
+    v[:, :, 0] = np.sin(t)[:, None] * np.array([1.0, 2.0, 3.0])
+    v[1500, 2, 0] = 9.0                      # one sample's spike must survive the striding
+    fig = figures.speed_accel_over_time(t, v, v_max_mps=5.0, a_max_mps2=3.0, title="x", sysids=(4, 5, 6))
+    ax_v, ax_a = fig.axes
+    lines_v = [ln for ln in ax_v.get_lines() if ln.get_label().startswith("UAV")]
+    assert [ln.get_label() for ln in lines_v] == ["UAV 4", "UAV 5", "UAV 6"]
+    assert np.nanmax(lines_v[2].get_ydata()) == pytest.approx(9.0)
+    limits = {ln.get_label() for ax in (ax_v, ax_a) for ln in ax.get_lines()} - {ln.get_label() for ln in lines_v}
+    assert {"v_max = 5 m/s", "a_max = 3 m/s^2"} <= limits
+    assert ax_v.get_ylim()[1] >= 9.0 and ax_a.get_ylim()[1] >= 3.0
+    assert len(ax_a.get_lines()) == 4        # three UAVs and the a_max line
