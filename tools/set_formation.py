@@ -26,9 +26,6 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 os.environ.setdefault("MAVLINK20", "1")
 
-from apf_guidance.node.node import MAV_CMD_USER_1, formation_crc  # noqa: E402
-from apf_guidance.scenario import ScenarioError, load_scenario  # noqa: E402
-
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
@@ -43,6 +40,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--retries", type=int, default=3, help="retries after the first attempt")
     ap.add_argument("--source-system", type=int, default=255, help="our MAVLink sysid (a GCS)")
     args = ap.parse_args(argv)
+    # after parsing, so that --help stays fast (the node's modules load numpy, scipy and pymavlink)
+    from apf_guidance.node.protocol import MAV_CMD_USER_1, formation_crc
+    from apf_guidance.scenario import ScenarioError, load_scenario
+
     cfg = Path(args.config)
     try:
         sc = load_scenario(cfg if cfg.exists() else REPO / cfg)

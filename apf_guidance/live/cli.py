@@ -21,8 +21,8 @@ HEARTBEAT_PERIOD_S = 1.0   # the view's own GCS HEARTBEAT, as any ground station
 LAYOUT = "configs/foxglove/cluster_layout.json"
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python3 -m apf_guidance.live", description=__doc__.split("\n\n")[0],
+def build_parser(prog: str = "python3 -m apf_guidance.live") -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--scenario", required=True, help="the cluster's scenario YAML (home, slots, obstacles, geofence)")
     p.add_argument("--connect", default="udpin:127.0.0.1:14550",
@@ -148,8 +148,8 @@ async def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+def main(argv: Sequence[str] | None = None, prog: str = "python3 -m apf_guidance.live") -> int:
+    args = build_parser(prog).parse_args(argv)
     try:
         return asyncio.run(run(args))
     except KeyboardInterrupt:
