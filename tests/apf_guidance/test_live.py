@@ -253,10 +253,10 @@ class FoxgloveClient:
         self.counts[ch["topic"]] = self.counts.get(ch["topic"], 0) + 1
 
 
-def _start_live(tmp_path: Path, *extra: str) -> tuple[subprocess.Popen, int, int]:
+def _start_live(tmp_path: Path, *extra: str, scenario_file: Path = SCENARIO) -> tuple[subprocess.Popen, int, int]:
     """The live view on OS-chosen ports; ready when it has printed both addresses."""
     out = open(tmp_path / "live.log", "w+b")  # noqa: SIM115
-    p = subprocess.Popen([sys.executable, "-u", "-m", "apf_guidance.live", "--scenario", str(SCENARIO),
+    p = subprocess.Popen([sys.executable, "-u", "-m", "apf_guidance.live", "--scenario", str(scenario_file),
                           "--connect", "udpin:127.0.0.1:0", "--port", "0", *extra],
                          stdout=subprocess.PIPE, stderr=out, cwd=REPO, start_new_session=True)
     udp = ws = None
@@ -316,8 +316,9 @@ async def test_live_process_publishes_what_a_vehicle_sends(tmp_path, scenario):
         sent = {1: [0.0, 0.0, -10.0], 2: [3.0, -4.0, -10.5], 3: [12.25, 7.5, -9.0]}
         # the vehicle says only HEARTBEAT until asked, as ArduCopter does
         asked: set[int] = set()
+        gcs_beats = 0
         t_end = time.monotonic() + 15
-        while len(asked) < 3 and time.monotonic() < t_end:
+        while (len(asked) < 3 or not gcs_beats) and time.monotonic() < t_end:
             for m in mavs.values():
                 veh.sendto(m.heartbeat_encode(2, 3, 81, 4, 3, 3).pack(m), dest)
             await asyncio.sleep(0.1)
@@ -329,7 +330,11 @@ async def test_live_process_publishes_what_a_vehicle_sends(tmp_path, scenario):
                 for msg in mavlink.MAVLink(None, 1, 1).parse_buffer(data) or []:
                     if msg.get_type() == "COMMAND_LONG" and msg.command == 511 and msg.param1 == 33:
                         asked.add(msg.target_system)
+                    elif (msg.get_type() == "HEARTBEAT" and msg.type == mavlink.MAV_TYPE_GCS
+                          and (msg.get_srcSystem(), msg.get_srcComponent()) == (255, 190)):
+                        gcs_beats += 1     # a ground station's HEARTBEAT: the autopilots' route to the view
         assert asked == {1, 2, 3}
+        assert gcs_beats >= 1
 
         def feed() -> None:
             for s, m in mavs.items():
@@ -424,6 +429,63 @@ async def test_live_view_of_the_emulator(tmp_path, scenario):
         emu_log.close()
         summary = _stop(live)
     assert "position requests" in summary
+
+
+@pytest.mark.slow
+async def test_live_view_shows_each_nodes_arrows_through_the_emulator(tmp_path):
+    """Three guidance nodes fly the emulator (PX4 flavour); the emulator's ground-station traffic goes to the
+    live view, which says its HEARTBEAT as a ground station does: the nodes' DEBUG_VECT and HEARTBEAT reach it
+    through the emulator's forwarding (as PX4 routes a companion's messages), so every vehicle gets its arrows
+    (attraction green at least; a zero part draws no arrow) and the formation label is the nodes' step."""
+    pytest.importorskip("websockets")
+    from apf_guidance.live.scene import ARROW_COLOURS as SCENE_COLOURS
+    from sim_autopilot.testing import free_base_port
+
+    three = REPO / "tests" / "e2e" / "configs" / "three_short.yaml"
+    live, udp_port, ws_port = _start_live(tmp_path, scenario_file=three)
+    base = free_base_port(8)
+    logs = {k: open(tmp_path / f"{k}.log", "wb") for k in ("emu", "nodes")}  # noqa: SIM115
+    emu = subprocess.Popen([sys.executable, "-m", "sim_autopilot", "--scenario", str(three), "--flavor", "px4",
+                            "--base-port", str(base), "--gcs-port", str(udp_port), "--vehicle-port-base", "0",
+                            "--speedup", "2"], stdout=logs["emu"], stderr=subprocess.STDOUT, cwd=REPO,
+                           start_new_session=True)
+    nodes = subprocess.Popen([sys.executable, "-m", "apf_guidance.node.cli", "--sysid", "1-3", "--base-port",
+                              str(base), "--config", str(three), "--arm"], stdout=logs["nodes"],
+                             stderr=subprocess.STDOUT, cwd=REPO, start_new_session=True)
+    green = SCENE_COLOURS["attraction"]
+
+    def arrows(cl: FoxgloveClient) -> dict[int, list]:
+        ents = _entities(cl.latest.get("/scene/forces", {}))
+        return {s: ents.get(f"forces/{s}", {}).get("arrows", []) for s in (1, 2, 3)}
+
+    def has_green(arr: list) -> bool:
+        return any(abs(a["color"].get("g", 0.0) - green[1]) < 1e-3 and abs(a["color"].get("r", 0.0) - green[0]) < 1e-3
+                   for a in arr)
+
+    try:
+        ws = await _client(ws_port)
+        c = FoxgloveClient(ws)
+        try:
+            await c.pump(lambda cl: all(has_green(a) for a in arrows(cl).values())
+                         and "no node heard" not in _entities(cl.latest.get("/scene/formation", {}))
+                         .get("formation", {}).get("texts", [{"text": "no node heard"}])[0]["text"], 90)
+        finally:
+            await ws.close()
+        v = _vehicles(c)
+        for s, arr in arrows(c).items():
+            assert 1 <= len(arr) <= 3
+            for a in arr:     # drawn from the vehicle (the two topics' latest frames may be 0.1 s apart)
+                assert np.linalg.norm(_position(a) - v[s]) < 1.0, (s, _position(a), v[s])
+    finally:
+        for p in (nodes, emu):
+            p.terminate()
+            try:
+                p.wait(15)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        for f in logs.values():
+            f.close()
+        _stop(live)
 
 
 def test_layout_shows_every_scene_topic_and_the_log():
