@@ -218,10 +218,42 @@ class CountingClient:
             self._task.cancel()
 
 
+# --------------------------------------------------------------------------------- the node's own cost
+def debug_vector_cost(n: int = 3000) -> tuple[float, float]:
+    """CPU microseconds the node spends per DEBUG_VECT send (components of a 100-row tick result, three
+    encodes and packs; the link's sendto is not included) and per rate-limited (skipped) call."""
+    import numpy as np
+
+    sys.path.insert(0, str(REPO))
+    from apf_guidance.node.debug_vectors import DebugVectors
+    from apf_guidance.node.link import make_mav
+
+    rows = np.random.default_rng(0).normal(size=(100, 3))
+    field = type("Field", (), {"attraction": rows, "repulsion_obstacles": rows, "repulsion_threats": rows,
+                               "interaction": rows, "accel_mps2": rows})()
+    res = type("Result", (), {"field": field, "accel_ned_mps2": rows})()
+    mav = make_mav(3, 191)
+    every = DebugVectors(mav, lambda m: m.pack(mav), 1.0, rate_hz=1e9)
+    every.after_tick(0.0, res, 0)
+    t0 = time.process_time()
+    for k in range(n):
+        every.after_tick(1.0 + k, res, k % 100)
+    sent_us = 1e6 * (time.process_time() - t0) / n
+    limited = DebugVectors(mav, lambda m: m.pack(mav), 1.0, rate_hz=5.0)
+    limited.after_tick(0.0, res, 0)
+    t0 = time.process_time()
+    for k in range(100 * n):
+        limited.after_tick(0.001 * (k % 10), res, 0)
+    return sent_us, 1e6 * (time.process_time() - t0) / (100 * n)
+
+
 # --------------------------------------------------------------------------------- the run
 async def bench(args: argparse.Namespace) -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    sent_us, skipped_us = debug_vector_cost()
+    print(f"node: {sent_us:.1f} us CPU per DEBUG_VECT send (3 messages), {skipped_us:.2f} us per rate-limited call; "
+          f"100 vehicles at 5 Hz: {100 * 5 * sent_us / 1e4:.2f} % of one core", flush=True)
     base = args.base_port or base_port_below_ephemeral(102)
     gcs_port = base            # the emulator's default: the nodes listen on base + sysid
     snap_path = out / "emulator_snapshot.json"
