@@ -289,11 +289,13 @@ async def bench(args: argparse.Namespace) -> None:
             load0 = os.getloadavg()[0]
             t0 = time.monotonic()
             c0 = {name: cpu_s(p.pid) for name, p in (("emulator", emu), ("nodes", nodes), ("view", view)) if p}
+            c0["client"] = time.process_time()     # this process: the WebSocket client (a Foxglove app's part)
             n0 = dict(client.counts) if client else {}
             b0 = client.bytes if client else 0
             await asyncio.sleep(args.phase_s)
             wall = time.monotonic() - t0
             c1 = {name: cpu_s(p.pid) for name, p in (("emulator", emu), ("nodes", nodes), ("view", view)) if p}
+            c1["client"] = time.process_time()
             s1 = probe.take()
             row = {"phase": f"{kind}{args.phases[:k + 1].count(kind)}", "wall_s": wall,
                    "load1": 0.5 * (load0 + os.getloadavg()[0]),
@@ -329,14 +331,19 @@ def report(rows: list[dict], args: argparse.Namespace) -> None:
         return "-" if x is None or x != x else fmt.format(x)
 
     print(f"\n100 vehicles, {args.phase_s:g} s phases; A: no live view, B: live view + a client on every topic; "
-          f"CPU = process time per wall second (% of one core)")
-    head = ("phase", "load1", "view Hz", "view CPU %", "ws kB/s", "emu CPU %", "nodes CPU %", "age p50/p99 ms",
-            "lag max ms", ">2T %", "sim/wall", "fwd/s")
+          f"CPU = process time per wall second (% of one core); emu CPU s / sim s: the emulator's work per "
+          f"simulated second, which a machine too busy to keep real time does not hide; lag max: how far the "
+          f"physics is behind the wall clock (it accumulates while not real time)")
+    head = ("phase", "load1", "view Hz", "view CPU %", "client CPU %", "ws kB/s", "emu CPU %", "emu CPU s / sim s", "nodes CPU %",
+            "age p50/p99 ms", "lag max ms", ">2T %", "sim/wall", "fwd/s")
     print(" | ".join(head))
     print(" | ".join("---" for _ in head))
     for r in rows:
-        print(" | ".join([r["phase"], f(r["load1"]), f(r.get("scene_hz")), f(r.get("view_cpu_pct")), f(r.get("ws_kB_s"), "{:.0f}"),
-                          f(r.get("emulator_cpu_pct")), f(r.get("nodes_cpu_pct")),
+        print(" | ".join([r["phase"], f(r["load1"]), f(r.get("scene_hz")), f(r.get("view_cpu_pct")),
+                          f(r.get("client_cpu_pct")), f(r.get("ws_kB_s"), "{:.0f}"),
+                          f(r.get("emulator_cpu_pct")),
+                          f(r["emulator_cpu_pct"] / 100 / r["sim_per_wall"] if r["sim_per_wall"] > 0 else None, "{:.2f}"),
+                          f(r.get("nodes_cpu_pct")),
                           f"{f(r['age_p50_ms'], '{:.0f}')} / {f(r['age_p99_ms'], '{:.0f}')}",
                           f(r["lag_max_ms"], "{:.0f}"), f(r["over_bound_pct"]), f(r["sim_per_wall"], "{:.2f}"),
                           f(r["forwarded_per_s"], "{:.0f}")]))

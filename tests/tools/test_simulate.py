@@ -34,7 +34,7 @@ def test_formation_change_succeeds_and_writes_everything(tmp_path):
     assert "sysid  arrive_s" in res.stdout and "result: OK" in res.stdout
     out = tmp_path / "runs" / "formation_change-improved"
     for name in ("run.mcap", "summary.txt", "trajectories_3d.png", "uav_uav_distance.png",
-                 "uav_obstacle_clearance.png", "uav_threat_clearance.png"):
+                 "uav_obstacle_clearance.png", "uav_threat_clearance.png", "speed_accel.png"):
         assert (out / name).stat().st_size > 1000, name
     assert "result: OK" in (out / "summary.txt").read_text()
 
