@@ -286,12 +286,23 @@ def _stop(p: subprocess.Popen) -> str:
     return rest.decode(errors="replace")
 
 
-async def _client(ws_port: int):
+async def _client(ws_port: int, refused_for_s: float = 30.0):
+    """A connected client. A refused connection is tried again for ``refused_for_s``: a caller that only
+    knows the view was started (spawn_cluster prints the address when it starts the process) cannot see
+    when the server listens, and on a loaded machine the view's imports take seconds."""
     from websockets.asyncio.client import connect
 
-    # foxglove-sdk's server accepts only the subprotocol's new name "foxglove.sdk.v1" (the same protocol as
-    # foxglove.websocket.v1, renamed); a client offers both, as the Foxglove app does
-    ws = await connect(f"ws://127.0.0.1:{ws_port}", subprotocols=SUBPROTOCOLS, max_size=None)
+    deadline = time.monotonic() + refused_for_s
+    while True:
+        try:
+            # foxglove-sdk's server accepts only the subprotocol's new name "foxglove.sdk.v1" (the same
+            # protocol as foxglove.websocket.v1, renamed); a client offers both, as the Foxglove app does
+            ws = await connect(f"ws://127.0.0.1:{ws_port}", subprotocols=SUBPROTOCOLS, max_size=None)
+            break
+        except ConnectionRefusedError:
+            if time.monotonic() > deadline:
+                raise
+            await asyncio.sleep(0.2)
     assert ws.subprotocol == "foxglove.sdk.v1"
     return ws
 
