@@ -141,9 +141,13 @@ def test_formation_change_through_a_router_per_vehicle_on_loopback(tmp_path):
 
 @needs_netns
 @pytest.mark.parametrize("impairment", [IMPAIRMENT])
-def test_formation_change_in_namespaces_with_5pc_loss_and_50ms_jitter(tmp_path, impairment):
-    rc, text = _finished(Run(tmp_path / "run", "--network", "netns", "--netns-prefix", "net-a", "--mesh-loss", "0.05",
-                             "--mesh-delay-ms", "50", "--mesh-jitter-ms", "20"), "net-a")
+def test_formation_change_in_namespaces_with_loss_jitter_and_a_partition(tmp_path, impairment):
+    """One flight for both of issue 11's network checks (a flight costs about a minute of the suite): the mesh
+    loses 5 % and delays 50 +- 20 ms all along, and vehicle 2 is cut off the mesh for 5 s of vehicle time while the
+    block flies: it hears nobody, nobody hears it; it and the neighbours within its reach brake and hold (the
+    stale-neighbour rule) and fly on once it is heard. The formation change completes with 0 collisions."""
+    rc, text = _finished(Run(tmp_path / "run", "--network", "netns", "--netns-prefix", "net-b", "--mesh-loss", "0.05",
+                             "--mesh-delay-ms", "50", "--mesh-jitter-ms", "20", "--partition", "2@20+5"), "net-b")
     if impairment == "userspace-radio":
         assert "impairment by: tools/mesh_radio.py (user space)" in text
         loss, d_min, d_med, _ = _radio_numbers(text)
@@ -151,15 +155,6 @@ def test_formation_change_in_namespaces_with_5pc_loss_and_50ms_jitter(tmp_path, 
         assert 29 <= d_min and 45 <= d_med <= 58, text[-2000:]        # 50 +- 20 ms asked, plus scheduling
     else:
         assert "impairment by: tc netem" in text
-    _verdict(rc, text)
-
-
-@needs_netns
-def test_a_partitioned_vehicle_holds_and_rejoins_without_collision(tmp_path):
-    """Vehicle 2 cut off the mesh for 5 s of vehicle time while the block flies: it hears nobody, nobody hears it;
-    it and the neighbours within its reach brake and hold (the stale-neighbour rule), and fly on once it is heard."""
-    rc, text = _finished(Run(tmp_path / "run", "--network", "netns", "--netns-prefix", "net-b", "--mesh-loss", "0.05",
-                             "--mesh-delay-ms", "50", "--mesh-jitter-ms", "20", "--partition", "2@20+5"), "net-b")
     assert re.search(r"dropped by partition [1-9]\d* \(sysid 2 cut off 20\.\d-2[45]\.\d s\)", text), text[-2000:]
     log2 = (tmp_path / "run" / "node_2.log").read_text()
     held = log2.index("braking to hold")
