@@ -179,7 +179,8 @@ class GuidanceNode:
             return                       # at most one tick per period
         if self._pending is not None:
             self.stats.superseded += 1   # a newer state arrived before the tick: the older is not answered
-        self._pending = (st, wall, self.own.clock.delay_s)
+        clock = self.own.clock     # an unsettled clock's delay is not evidence (newest-wins still holds)
+        self._pending = (st, wall, clock.delay_s if clock.settled else 0.0)
         self.batcher.submit(self)
 
     def _on_neighbour(self, ev: pr.NeighbourPosition, wall: float, addr: Any) -> None:

@@ -14,6 +14,7 @@ Velocities and accelerations carry over unchanged (the NED axes of nearby origin
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -25,69 +26,72 @@ from .protocol import SWARM_MSG_IDS
 
 
 class AutopilotClock:
-    """Autopilot time between telemetry messages: the last ``time_boot`` plus wall time x rate.
+    """Autopilot time between telemetry messages, and how late each sample arrived.
 
-    The rate (autopilot seconds per wall second: the emulator's speed-up, 1 on real hardware) is
-    estimated from successive samples at least 0.2 wall seconds apart. A jump back in time (a reboot)
-    resets the estimate.
+    ``rate`` (autopilot seconds per wall second: the emulator's speed-up, 1 on real hardware) is measured
+    between least-delayed samples up to RATE_BASELINE_S apart, so arrival jitter hardly moves it. A sample's
+    delay is its arrival offset (``wall - boot / rate``) above the smallest offset of the last DELAY_WINDOW_S:
+    the time it queued somewhere (socket, router, a stalled node), in autopilot seconds. A jump back in time
+    (a reboot) resets both.
+
+    Why the long baseline: a rate from 0.2-s spans is off by a few % under jitter, which over a 2-s reference
+    window reads as tens of ms of false delay (seen: nodes refusing 3-10 % of their states as older than 3 T
+    while the emulator ran 15 ms behind at most). ``settled`` says when the baseline is long enough
+    (SETTLED_S) for the delay to be evidence.
     """
 
-    # the least-delayed sample is the reference of the delay estimate for this long (wall s), then the
-    # least-delayed one of the last window takes over (so the estimate follows a drifting clock)
-    DELAY_WINDOW_S = 2.0
+    DELAY_WINDOW_S = 2.0      # wall s: the least-delayed sample of this long is the delay reference
+    RATE_BASELINE_S = 20.0    # wall s of reference samples the rate is measured across
+    SETTLED_S = 2.0           # wall s of baseline after which the delay estimate is trusted
+    _HIST_EVERY_S = 0.5
 
     def __init__(self) -> None:
         self.boot_s: float | None = None
         self.wall_s = 0.0
         self.rate = 1.0
-        self.delay_s = 0.0                              # the last sample's delay (autopilot s), see delay_of
-        self._ref: tuple[float, float] | None = None   # (boot, wall) of the last rate sample
-        self._lead: tuple[float, float] | None = None  # (boot, wall) of the least-delayed recent sample
-        self._lead_rate: float | None = None           # rate between two successive references
-        self._cand: tuple[float, float, float] | None = None   # (boot, wall, delay) best of this window
-        self._window_end = -float("inf")
+        self.delay_s = 0.0                            # the last sample's delay (autopilot s), see delay_of
+        self._win: deque[tuple[float, float]] = deque()    # (wall, boot), offsets increasing: a sliding minimum
+        self._hist: deque[tuple[float, float]] = deque()   # (wall, boot) of past window minima, the rate baseline
+
+    def _offset(self, wall_s: float, boot_s: float) -> float:
+        return wall_s - boot_s / self.rate
 
     def update(self, boot_s: float, wall_s: float) -> None:
         if self.boot_s is not None and boot_s < self.boot_s - 1.0:
-            self._ref, self.rate = None, 1.0            # the autopilot rebooted
-            self._lead, self._cand, self._lead_rate = None, None, None
+            self.rate = 1.0                             # the autopilot rebooted
+            self._win.clear()
+            self._hist.clear()
         self.boot_s, self.wall_s = boot_s, wall_s
-        self._track_delay(boot_s, wall_s)
-        if self._ref is None:
-            self._ref = (boot_s, wall_s)
-            return
-        dw = wall_s - self._ref[1]
-        if dw >= 0.2:
-            r = (boot_s - self._ref[0]) / dw
+        o = self._offset(wall_s, boot_s)
+        while self._win and self._offset(*self._win[-1]) >= o:
+            self._win.pop()
+        self._win.append((wall_s, boot_s))
+        while len(self._win) > 1 and self._win[0][0] < wall_s - self.DELAY_WINDOW_S:
+            self._win.popleft()
+        lead = self._win[0]
+        if not self._hist or wall_s - self._hist[-1][0] >= self._HIST_EVERY_S:
+            self._hist.append(lead)
+        while len(self._hist) > 1 and self._hist[0][0] < wall_s - self.RATE_BASELINE_S:
+            self._hist.popleft()
+        w0, b0 = self._hist[0]
+        if lead[0] - w0 >= 0.2:
+            r = (lead[1] - b0) / (lead[0] - w0)
             if 0.01 < r < 1000.0:
-                self.rate = r if self.rate == 1.0 and abs(r - 1.0) > 0.3 else 0.7 * self.rate + 0.3 * r
-            self._ref = (boot_s, wall_s)
+                self.rate = r
+        self.delay_s = max(0.0, self.delay_of(boot_s, wall_s))
+
+    @property
+    def settled(self) -> bool:
+        """The rate's baseline spans SETTLED_S: the delay estimate is evidence (the first 2-3 wall s it is not)."""
+        return len(self._hist) > 1 and self._win[0][0] - self._hist[0][0] >= self.SETTLED_S
 
     def delay_of(self, boot_s: float, wall_s: float) -> float:
         """How much later (autopilot s) a sample stamped ``boot_s`` arrived at ``wall_s`` than the least-delayed
-        recent sample: the time it queued somewhere (socket, router, a stalled node). 0 before a reference."""
-        if self._lead is None:
+        sample of the last DELAY_WINDOW_S. 0 before any sample."""
+        if not self._win:
             return 0.0
-        rate = self.rate if self._lead_rate is None else self._lead_rate
-        return rate * (wall_s - self._lead[1]) - (boot_s - self._lead[0])
-
-    def _track_delay(self, boot_s: float, wall_s: float) -> None:
-        d = self.delay_of(boot_s, wall_s)
-        if self._lead is None or d < 0.0:
-            self._lead, d = (boot_s, wall_s), 0.0
-        if self._cand is None or d <= self._cand[2]:
-            self._cand = (boot_s, wall_s, d)
-        if wall_s >= self._window_end:                 # the window's best becomes the reference
-            if self._cand is not None and self._window_end > -float("inf"):
-                (b0, w0), (b1, w1) = self._lead, self._cand[:2]
-                if w1 - w0 >= 0.5 * self.DELAY_WINDOW_S and 0.01 < (b1 - b0) / (w1 - w0) < 1000.0:
-                    # two least-delayed samples seconds apart: a rate without the arrival jitter
-                    self._lead_rate = (b1 - b0) / (w1 - w0)
-                self._lead = (b1, w1)
-                d = self.delay_of(boot_s, wall_s)
-            self._cand = (boot_s, wall_s, max(0.0, d))
-            self._window_end = wall_s + self.DELAY_WINDOW_S
-        self.delay_s = max(0.0, d)
+        ref = min(self._offset(w, b) for w, b in self._win)   # the window keeps only candidate minima: short
+        return self.rate * (self._offset(wall_s, boot_s) - ref)
 
     def now(self, wall_s: float) -> float | None:
         """Estimated autopilot time at ``wall_s`` (None before the first sample)."""

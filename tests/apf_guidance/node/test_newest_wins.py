@@ -59,6 +59,9 @@ def _setpoints(link: FakeLink) -> list:
     return link.sent_of("SET_POSITION_TARGET_LOCAL_NED")
 
 
+SETTLE = 250   # periods (5 s) after which the autopilot clock's delay estimate has settled (AutopilotClock.settled)
+
+
 async def _steady(veh: Vehicle, clock: Clock, ms0: int, n: int) -> int:
     """n LOCAL_POSITION_NED one period apart, each arriving on time; returns the next stamp."""
     for k in range(n):
@@ -96,7 +99,8 @@ async def test_own_state_older_than_three_periods_gets_no_setpoint_and_is_report
     await link.start(node.on_message)
     veh = Vehicle(node, clock)
     veh.hello()
-    ms = await _steady(veh, clock, 1000, 50)
+    ms = await _steady(veh, clock, 1000, SETTLE)
+    assert node.own.clock.settled
     n_sp = len(_setpoints(link))
     # two states that each arrive 4 T after they were taken (delayed on the way, not superseded)
     for _ in range(2):
@@ -109,7 +113,7 @@ async def test_own_state_older_than_three_periods_gets_no_setpoint_and_is_report
     assert [k for _, k, t in node.events if "no setpoint" in t] == ["stale"]     # once per episode
     # on time again: answered
     clock.t += T
-    veh.lpn(ms + 20 * 4)   # the autopilot's clock ran on meanwhile
+    veh.lpn(ms + 20 * 7)   # the autopilot's clock ran on meanwhile: 9 T since the last on-time state
     await asyncio.sleep(0)
     assert len(_setpoints(link)) == n_sp + 1 and node.stats.stale_refused == 2
 
@@ -121,7 +125,7 @@ async def test_the_bound_is_three_periods(late_t, answered):
     await link.start(node.on_message)
     veh = Vehicle(node, clock)
     veh.hello()
-    ms = await _steady(veh, clock, 1000, 50)
+    ms = await _steady(veh, clock, 1000, SETTLE)
     n_sp = len(_setpoints(link))
     clock.t += late_t * T          # the next state, taken one period after the last, arrives late_t T late
     veh.lpn(ms)
@@ -145,6 +149,23 @@ async def test_delays_within_the_bound_are_answered():
         ms += 20
         await asyncio.sleep(0)
     assert len(_setpoints(link)) == n_sp + 50 and node.stats.stale_refused == 0
+
+
+async def test_an_unsettled_clock_refuses_nothing_at_start_up():
+    """In its first seconds the clock's rate is a running estimate whose error reads as false delay; a node
+    that refused on it skipped 2.4 s of its start-up. Newest-wins still answers only the newest state."""
+    clock, link = Clock(), FakeLink()
+    node = _node(link, clock)
+    await link.start(node.on_message)
+    veh = Vehicle(node, clock)
+    veh.hello()
+    ms = await _steady(veh, clock, 1000, 20)
+    assert not node.own.clock.settled
+    n_sp = len(_setpoints(link))
+    clock.t += 4 * T
+    veh.lpn(ms)
+    await asyncio.sleep(0)
+    assert len(_setpoints(link)) == n_sp + 1 and node.stats.stale_refused == 0
 
 
 def _free_port() -> int:
