@@ -127,7 +127,7 @@ def pair_rows(rows: Rows, ia, dp, dv, d, sp: SafetyParams, a_brake: float) -> No
         n[coincident] = [1.0, 0.0, 0.0]
     rdot = np.einsum("ij,ij->i", n, dv)
     curv = (np.einsum("ij,ij->i", dv, dv) - rdot * rdot) / d
-    g, b, h = barrier_row(n, d, rdot, curv, sp.pair_distance_m, HARD_PAIR_M, 2.0 * a_brake, sp.kappa_per_s,
+    g, b, h = barrier_row(n, d, rdot, curv, sp.pair_distance_m, HARD_PAIR_M + sp.hard_margin_m, 2.0 * a_brake, sp.kappa_per_s,
                           sp.neighbour_share, a_brake)
     rows.add(ia, g, b, h, 1.0 / np.maximum(d - sp.pair_distance_m, 0.05))
 
@@ -161,7 +161,7 @@ def obstacle_rows(rows: Rows, pos, vel, obstacles: ObstacleSet, reach_m: float, 
     rdot = np.einsum("ij,ij->i", n, vv)
     curv = np.where(np.isfinite(cen[r, m]), (np.einsum("ij,ij->i", vv, vv) - rdot * rdot)
                     / np.maximum(cen[r, m], 1e-6), 0.0)
-    g, b, h = barrier_row(n, rho[r, m], rdot, curv, sp.obstacle_margin_m, HARD_SURFACE_M, a_brake, sp.kappa_per_s,
+    g, b, h = barrier_row(n, rho[r, m], rdot, curv, sp.obstacle_margin_m, HARD_SURFACE_M + sp.hard_margin_m, a_brake, sp.kappa_per_s,
                           1.0, a_brake)
     rows.add(near[r], g, b, h, 1.0 / np.maximum(rho[r, m] - sp.obstacle_margin_m, 0.05))
 

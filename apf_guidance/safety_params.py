@@ -37,6 +37,10 @@ class SafetyParams:
     stuck_speed_mps: Positive = 1.0         # ... progress along the nominal below this (weight 1 at none)
     max_constraints: Annotated[int, Bounds(ge=1, le=16)] = 10  # most binding barriers per vehicle for the solver
     absurd_speed_mps: Positive = 50.0       # neighbour/threat velocities above this are rejected
+    # added to the hard distances inside the margins (pairs, obstacles, threats) as well as to the margins:
+    # a guidance node whose autopilot lags its velocity target sets it to its tracking margin, so the lag
+    # cannot eat into the hard distance either (0: the offline double integrator, which does not lag)
+    hard_margin_m: NonNegative = 0.0
 
     def __post_init__(self) -> None:
         check_fields(self)

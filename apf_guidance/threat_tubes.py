@@ -62,7 +62,7 @@ def threat_rows(rows: Rows, pos, vel, thr_pos, thr_vel, thr_rad, sp: SafetyParam
     rdot = np.einsum("ij,ij->i", n, w)
     w_perp = np.where(tube[:, None], w - np.einsum("ij,ij->i", w, u)[:, None] * u, w)
     curv = (np.einsum("ij,ij->i", w_perp, w_perp) - rdot * rdot) / centre
-    g, b, h = barrier_row(n, rho, rdot, curv, sp.threat_margin_m, HARD_SURFACE_M, a_brake, sp.kappa_per_s, 1.0,
+    g, b, h = barrier_row(n, rho, rdot, curv, sp.threat_margin_m, HARD_SURFACE_M + sp.hard_margin_m, a_brake, sp.kappa_per_s, 1.0,
                           a_brake)
     rows.add(i, g, b, h, 2.0 / np.maximum(rho - sp.threat_margin_m, 0.05))
     # Nominal shaping: inside the tube's lateral reach, do not accelerate along the threat's heading.

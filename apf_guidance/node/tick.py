@@ -130,7 +130,8 @@ def _compute_safe(sysids, pos, vel_meas, goal, setup: TickSetup, snap: SwarmSnap
 def tick_setup(params: ApfParams, scenario: Any, cfg: Any, limits: Any = None) -> TickSetup:
     """A node's TickSetup from its (limited) params, the scenario, its ``guidance:`` section and the
     autopilot's limits (None: not read). ``method: safe`` gets the scenario's safety margins widened by
-    ``guidance.tracking_margin_m`` where the autopilot follows velocity targets (it lags the reference)."""
+    ``guidance.tracking_margin_m`` where the autopilot follows velocity targets (it lags the reference): the
+    margins and the hard distances inside them alike, so the lag eats into neither."""
     acc = params.a_max_mps2 if limits is None else min(params.a_max_mps2, limits.track_acc_mps2)
     safety = None
     if methods.METHODS[params.method].safety_layer:
@@ -138,7 +139,8 @@ def tick_setup(params: ApfParams, scenario: Any, cfg: Any, limits: Any = None) -
         if cfg.setpoint != "accel" and m > 0:
             safety = dataclasses.replace(safety, pair_distance_m=safety.pair_distance_m + m,
                                          obstacle_margin_m=safety.obstacle_margin_m + m,
-                                         threat_margin_m=safety.threat_margin_m + m)
+                                         threat_margin_m=safety.threat_margin_m + m,
+                                         hard_margin_m=safety.hard_margin_m + m)
     return TickSetup(params, scenario.obstacles, scenario.geofence, cfg.geofence_margin_m, cfg.setpoint,
                      cfg.velocity_barrier, barrier_params(acc, cfg.velocity_response_s, params.body_size_m,
                                                           params.v_max_mps),

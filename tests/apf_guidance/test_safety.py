@@ -184,3 +184,19 @@ def test_threat_ahead_escapes_sideways_not_ahead():
     a = out.accel_mps2[0]
     assert a[1] >= -1e-9, "never accelerates ahead of the threat"
     assert a[0] > 0.5 * P.a_max_mps2, "escapes sideways, to the right of the threat's heading"
+
+
+def test_hard_margin_moves_the_hard_distance_inside_the_margin():
+    """A node's tracking margin also moves the hard distance (``hard_margin_m``): 0.5 m beside a threat's
+    path (inside its widened margin) the slot's pull back towards the path is allowed without it (the hard
+    distance 0.3 m is still ahead) and refused with it (0.8 m: below, so the row pushes out at a_brake)."""
+    pos, vel = np.array([[1.0, 0.0, -10.0]]), np.zeros((1, 3))   # 1 m north of the path: 0.5 m to the surface
+    nom = np.array([[-3.0, 0.0, 0.0]])                          # the slot's attraction, back to the path
+    thr = Spheres(np.array([[0.0, 8.0, -10.0]]), np.array([0.5]))
+    tv = np.array([[0.0, -3.0, 0.0]])
+    loose = safe_accelerations(pos, vel, nom, P, SafetyParams(threat_margin_m=1.1), threats=thr, threat_vel_mps=tv)
+    hard = safe_accelerations(pos, vel, nom, P, SafetyParams(threat_margin_m=1.1, hard_margin_m=0.5), threats=thr,
+                              threat_vel_mps=tv)
+    assert loose.accel_mps2[0, 0] < 0.0                          # drifts back towards the path
+    assert hard.accel_mps2[0, 0] >= SP.braking_fraction * P.a_max_mps2 - 1e-9   # pushed out, away from it
+    _check_rows(hard)

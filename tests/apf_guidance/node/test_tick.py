@@ -125,4 +125,5 @@ def test_tick_setup_widens_the_margins_for_velocity_targets_only():
     assert sc.params.method == "safe" and paper.safety is None
     assert vel.safety.pair_distance_m == sc.safety.pair_distance_m + 0.4
     assert vel.safety.threat_margin_m == sc.safety.threat_margin_m + 0.4
+    assert vel.safety.hard_margin_m == sc.safety.hard_margin_m + 0.4    # the hard distances move too
     assert acc.safety == sc.safety
