@@ -165,3 +165,49 @@ class NavigationField:
         w = np.where(gn > 1e-6, w, 0.0)
         f_geo = -k_att * d[:, None] * g / np.maximum(gn, 1e-12)[:, None]
         return (1.0 - w)[:, None] * f_euclid + w[:, None] * f_geo, w
+
+
+class GoalNavigation:
+    """The geodesic attraction of a known set of goals looked up by the goal's position: what a guidance
+    node flies, whose goals are its own slots of the config's formations (and its take-off point), known
+    before it arms. A goal not in the set (farther than ``match_m`` from every goal of the field) gets the
+    paper's attraction, exactly as without navigation."""
+
+    def __init__(self, field: NavigationField, match_m: float = 1e-6) -> None:
+        self.field = field
+        self.goals = field.goals
+        self.match_m = match_m
+
+    def index_of(self, goal_m: np.ndarray) -> np.ndarray:
+        """Row of each goal (N,3) in the field's goal set, -1 where it is not one of them."""
+        goal = np.asarray(goal_m, dtype=float).reshape(-1, 3)
+        d2 = np.einsum("ngk,ngk->ng", goal[:, None, :] - self.goals[None], goal[:, None, :] - self.goals[None])
+        best = np.argmin(d2, axis=1)
+        return np.where(d2[np.arange(len(goal)), best] <= self.match_m ** 2, best, -1)
+
+
+class RowNavigation:
+    """Per-row geodesic attraction for a batch of vehicles, each with its own :class:`GoalNavigation` (or
+    None) and its goal; duck-types :meth:`NavigationField.attraction` for ``method.safe`` with the row numbers
+    as ``goal_index``. Rows without a field, or whose goal is not in theirs, get the paper's ``-K_att e`` and
+    weight 0."""
+
+    def __init__(self, navigations: list[GoalNavigation | None], goals_m: np.ndarray) -> None:
+        self.navigations = navigations
+        self.goals = np.asarray(goals_m, dtype=float).reshape(-1, 3)
+
+    def attraction(self, pos_m: np.ndarray, rows: np.ndarray, k_att: float) -> tuple[np.ndarray, np.ndarray]:
+        pos = np.asarray(pos_m, dtype=float).reshape(-1, 3)
+        rows = np.asarray(rows, dtype=np.intp).reshape(-1)
+        goals = self.goals[rows]
+        force = -k_att * (pos - goals)
+        weight = np.zeros(len(pos))
+        navs = [self.navigations[r] for r in rows]
+        for nav in {id(x): x for x in navs if x is not None}.values():
+            sel = np.flatnonzero([x is nav for x in navs])
+            idx = nav.index_of(goals[sel])
+            ok = idx >= 0
+            if ok.any():
+                f, w = nav.field.attraction(pos[sel[ok]], idx[ok], k_att)
+                force[sel[ok]], weight[sel[ok]] = f, w
+        return force, weight

@@ -46,9 +46,9 @@ from apf_guidance.frames import GeoOrigin, ned_to_geodetic  # noqa: E402
 from apf_guidance.node import flavours as node_flavours  # noqa: E402
 from apf_guidance.node.autopilot_setup import decide_limits  # noqa: E402
 from apf_guidance.node.config import load_guidance  # noqa: E402
-from apf_guidance.node.tick import compute, tick_setup  # noqa: E402
+from apf_guidance.node.tick import compute, node_navigation, tick_setup  # noqa: E402
 from apf_guidance.node.world import SwarmFrame, Traffic  # noqa: E402
-from apf_guidance.scenario import load_scenario  # noqa: E402
+from apf_guidance.scenario import Scenario, load_scenario  # noqa: E402
 from sim_autopilot import flavours as emu_flavours  # noqa: E402
 from sim_autopilot.autopilot import Target  # noqa: E402
 from sim_autopilot.swarm import Swarm  # noqa: E402
@@ -72,6 +72,7 @@ class LoopKnobs:
     tracking_margin_m: float | None = None   # override guidance.tracking_margin_m (None: the config's)
     guidance: tuple = ()              # other guidance overrides: ((key, value), ...)
     safety: tuple = ()                # overrides of the node's SafetyParams after tick_setup: ((key, value), ...)
+    navigation: bool = True           # each node's geodesic field of its own goals (tick.node_navigation)
 
 
 @dataclass
@@ -83,6 +84,8 @@ class LoopResult:
     stale_states: int
     ticks: int
     infeasible: int
+    final_err_m: float = math.nan     # largest distance of a UAV from its goal at the end
+    min_obstacle_m: float = math.inf  # UAV centre to the nearest static obstacle surface
 
 
 def _geodetic_ints(pos_ned_m: np.ndarray, home: GeoOrigin) -> tuple[int, int, int]:
@@ -90,11 +93,12 @@ def _geodetic_ints(pos_ned_m: np.ndarray, home: GeoOrigin) -> tuple[int, int, in
     return int(round(float(lat[0]) * 1e7)), int(round(float(lon[0]) * 1e7)), int(round(float(alt[0]) * 1000.0))
 
 
-def fly(seed: int, knobs: LoopKnobs = LoopKnobs(), scenario_path: Path = THREAT_CROSS,
+def fly(seed: int, knobs: LoopKnobs = LoopKnobs(), scenario_path: Path | Scenario = THREAT_CROSS,
         duration_s: float | None = None) -> LoopResult:
-    """One closed-loop flight of every vehicle of the scenario, hovering at its start, through the node's tick."""
+    """One closed-loop flight of every vehicle of the scenario (a file or a parsed Scenario), hovering at its
+    start, to its slot of the first schedule step, through the node's tick."""
     rng = np.random.default_rng(seed)
-    sc = load_scenario(scenario_path)
+    sc = scenario_path if isinstance(scenario_path, Scenario) else load_scenario(scenario_path)
     gsec = dict(sc.guidance or {})
     if knobs.tracking_margin_m is not None:
         gsec["tracking_margin_m"] = knobs.tracking_margin_m
@@ -118,6 +122,7 @@ def fly(seed: int, knobs: LoopKnobs = LoopKnobs(), scenario_path: Path = THREAT_
     n = len(sysids)
     starts = np.array(sc.starts_ned_m, float).reshape(n, 3)
     goals = np.array(sc.formations[sc.schedule[0].formation], float).reshape(n, 3)
+    navs = [node_navigation(params, sc, i, starts[i]) if knobs.navigation else None for i in range(n)]
     ap_cls = emu_flavours.by_name(knobs.flavor)
     swarm = Swarm(starts, dt, p0.a_max_mps2, p0.v_max_mps, ap_cls.airframe)
     swarm.pos = starts + rng.normal(0.0, knobs.settle_sigma_m, starts.shape)
@@ -154,7 +159,7 @@ def fly(seed: int, knobs: LoopKnobs = LoopKnobs(), scenario_path: Path = THREAT_
     ref_t = np.zeros(n)
     inbox: list[tuple[float, int, np.ndarray]] = []   # (apply at t, vehicle, velocity target)
     stale = ticks = infeasible = 0
-    min_thr, min_pair, worst = math.inf, math.inf, -1
+    min_thr, min_pair, min_obs, worst = math.inf, math.inf, math.inf, -1
     steps = int(duration_s / dt)
 
     def stamp(t_send: float) -> float:
@@ -182,6 +187,8 @@ def fly(seed: int, knobs: LoopKnobs = LoopKnobs(), scenario_path: Path = THREAT_
                 min_thr, worst = float(d[j].min()), int(sysids[j])
         dd = np.linalg.norm(swarm.pos[:, None] - swarm.pos[None], axis=2) + np.eye(n) * 1e9
         min_pair = min(min_pair, float(dd.min()))
+        if len(sc.obstacles):
+            min_obs = min(min_obs, float(sc.obstacles.clearance(swarm.pos)[0].min()))
         # telemetry into the node's picture, stamped at its arrival (the node's clock: the send time + jitter)
         if (k - gpi_phase) % gpi_every == 0:
             for i in range(n):
@@ -201,7 +208,7 @@ def fly(seed: int, knobs: LoopKnobs = LoopKnobs(), scenario_path: Path = THREAT_
             snap = traffic.snapshot(t, cfg.extrapolate)
             r = ref[i:i + 1] if np.isfinite(ref[i]).all() else None
             res = compute(sysids[i:i + 1], swarm.pos[i:i + 1].copy(), swarm.vel[i:i + 1].copy(), goals[i:i + 1],
-                          setup, snap, r, np.array([t - ref_t[i]]))
+                          setup, snap, r, np.array([t - ref_t[i]]), [navs[i]])
             ticks += 1
             if res.safety_infeasible is not None:
                 infeasible += int(res.safety_infeasible[0])
@@ -209,7 +216,8 @@ def fly(seed: int, knobs: LoopKnobs = LoopKnobs(), scenario_path: Path = THREAT_
             ref[i], ref_t[i] = v, t
             delay = knobs.loop_delay_s + rng.uniform(-1.0, 1.0) * knobs.loop_delay_s
             inbox.append((t + delay, int(i), v.copy()))
-    return LoopResult(seed, min_thr, min_pair, worst, stale, ticks, infeasible)
+    final = float(np.max(np.linalg.norm(swarm.pos - goals, axis=1)))
+    return LoopResult(seed, min_thr, min_pair, worst, stale, ticks, infeasible, final, min_obs)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -40,7 +40,7 @@ from .mission import Mission
 from .node_log import NodeLog
 from .protocol import MAV_CMD_USER_1, formation_crc
 from .stats import TickStats
-from .tick import NeighbourView, TickBatcher, TickResult, tick_setup
+from .tick import NeighbourView, TickBatcher, TickResult, node_navigation, tick_setup
 from .vehicle import VehicleManager, decode_heartbeat
 from .world import OwnPicture, OwnState, SwarmFrame, SwarmRole, Traffic
 
@@ -95,7 +95,9 @@ class GuidanceNode:
         self.limits_known = not cfg.read_autopilot_limits   # no setpoint before the flight limits are set
         self.barrier_cuts = 0            # ticks whose velocity target the stopping-distance barrier cut
         self.extrapolate = cfg.extrapolate
-        self.setup = tick_setup(self.params, self.scenario, self.cfg, self.limits)
+        # method: safe: the geodesic field of this node's own goals, built here, before anything flies
+        self.navigation = node_navigation(self.params, scenario, self.mission.index, self.mission.takeoff_point)
+        self.setup = tick_setup(self.params, self.scenario, self.cfg, self.limits, self.navigation)
         self._handlers: dict[type, Callable[[Any, float, Any], None]] = {
             pr.OwnPosition: self._on_own_position, pr.NeighbourPosition: self._on_neighbour,
             pr.ThreatReport: self._on_threat, pr.AutopilotHeartbeat: self._on_heartbeat,
@@ -408,7 +410,7 @@ class GuidanceNode:
         self.limits = fl.limits
         if (fl.a_max_mps2, fl.v_max_mps) != (p.a_max_mps2, p.v_max_mps):
             self.params = p.with_(a_max_mps2=fl.a_max_mps2, v_max_mps=fl.v_max_mps)
-        self.setup = tick_setup(self.params, self.scenario, self.cfg, self.limits)
+        self.setup = tick_setup(self.params, self.scenario, self.cfg, self.limits, self.navigation)
         log.warning("sysid %d: %s", self.sysid, fl.text)
         self.report("limits", fl.text)
         self.limits_known = True

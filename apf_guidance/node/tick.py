@@ -22,6 +22,7 @@ import numpy as np
 
 from .. import method as methods
 from ..field import FieldOutput
+from ..navigation import GoalNavigation, NavigationField, RowNavigation
 from ..obstacles import ObstacleSet
 from ..params import ApfParams
 from ..safety import SafetyParams
@@ -56,6 +57,7 @@ class TickSetup:
     velocity_response_s: float
     safety: SafetyParams | None = None   # method: safe: the barrier layer's margins (None: paper)
     reference_slack_mps: float = 0.5     # method: safe with velocity targets: the reference's anchor
+    navigation: GoalNavigation | None = None   # method: safe: the geodesic attraction of this node's own goals
 
     @property
     def safe(self) -> bool:
@@ -78,15 +80,18 @@ class TickResult:
 
 def compute(sysids: np.ndarray, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray, goal_ned_m: np.ndarray,
             setup: TickSetup, snap: SwarmSnapshot, ref_vel_ned_mps: np.ndarray | None = None,
-            ref_dt_s: np.ndarray | None = None) -> TickResult:
+            ref_dt_s: np.ndarray | None = None, navigation: list | None = None) -> TickResult:
     """The tick of B vehicles (rows) at one instant; ValueError on non-finite inputs (from the field).
 
     ``method: safe`` (``setup.safety``) runs the APF + barrier layer (``method.command``) on the neighbours'
     and threats' positions *and velocities* from MAVLink; with velocity targets its acceleration is
     integrated into each row's reference velocity (``ref_vel_ned_mps`` (B,3), NaN rows: none yet, and
-    ``ref_dt_s`` (B,) since it was sent; ``velocity_reference``), which is then the state the layer keeps safe."""
+    ``ref_dt_s`` (B,) since it was sent; ``velocity_reference``), which is then the state the layer keeps safe.
+    ``navigation`` (B,) each row's GoalNavigation or None (default: ``setup.navigation`` for every row): the
+    geodesic attraction around the static obstacles for a row whose goal is one of its field's goals."""
     if setup.safe:
-        return _compute_safe(sysids, pos_ned_m, vel_ned_mps, goal_ned_m, setup, snap, ref_vel_ned_mps, ref_dt_s)
+        return _compute_safe(sysids, pos_ned_m, vel_ned_mps, goal_ned_m, setup, snap, ref_vel_ned_mps, ref_dt_s,
+                             navigation)
     p = setup.params
     out, acc, clipped = controller.tick_rows(pos_ned_m, vel_ned_mps, goal_ned_m, p, setup.obstacles, snap.threats,
                                              snap.neighbour_pos_ned_m, setup.fence, setup.geofence_margin_m,
@@ -103,16 +108,20 @@ def compute(sysids: np.ndarray, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray, 
     return TickResult(out, acc, clipped, vel, np.asarray(cuts, dtype=bool))
 
 
-def _compute_safe(sysids, pos, vel_meas, goal, setup: TickSetup, snap: SwarmSnapshot, ref_vel, ref_dt) -> TickResult:
+def _compute_safe(sysids, pos, vel_meas, goal, setup: TickSetup, snap: SwarmSnapshot, ref_vel, ref_dt,
+                  navigation) -> TickResult:
     p = setup.params
     n = len(pos)
+    navs = [setup.navigation] * n if navigation is None else list(navigation)
+    nav = RowNavigation(navs, goal) if any(x is not None for x in navs) else None
     ref = np.full((n, 3), np.nan) if ref_vel is None else np.asarray(ref_vel, dtype=float).reshape(n, 3)
     dt = np.zeros(n) if ref_dt is None else np.clip(np.asarray(ref_dt, dtype=float).reshape(n), 0.0, 3.0 * p.dt_s)
     velocity = setup.setpoint != "accel"
     # the state the layer keeps safe: the reference the autopilot tracks (velocity targets), else the vehicle
     state = np.where(np.isfinite(ref).all(axis=1)[:, None], ref, vel_meas) if velocity else vel_meas
     cmd = methods.command(p.method, pos, state, goal, p, setup.obstacles, snap.threats, snap.threat_vel_ned_mps,
-                          setup.fence, setup.safety, others_m=snap.neighbour_pos_ned_m,
+                          setup.fence, setup.safety, navigation=nav, goal_index=None if nav is None else np.arange(n),
+                          others_m=snap.neighbour_pos_ned_m,
                           others_vel_mps=snap.neighbour_vel_ned_mps, self_ids=sysids, others_ids=snap.neighbour_ids)
     acc = cmd.accel_mps2
     cut = np.zeros(n, dtype=bool) if cmd.safety is None else np.asarray(cmd.safety.modified, dtype=bool)
@@ -127,7 +136,23 @@ def _compute_safe(sysids, pos, vel_meas, goal, setup: TickSetup, snap: SwarmSnap
     return TickResult(cmd.field, acc, fence, vel, cut, infeasible)
 
 
-def tick_setup(params: ApfParams, scenario: Any, cfg: Any, limits: Any = None) -> TickSetup:
+def node_navigation(params: ApfParams, scenario: Any, index: int, takeoff_ned_m: np.ndarray) -> GoalNavigation | None:
+    """The geodesic field of one node's own goals (its slot ``index`` in every formation of the config, and its
+    take-off point), built once at start-up, before the node arms: every goal a node flies to comes from
+    its config (a formation command selects one of the config's formations), so nothing is built while it
+    flies. None unless the method uses navigation, navigation is enabled and there are static obstacles.
+    Cost: one fast-marching solve per distinct goal (about 1 s for a cup on a 250,000-cell grid)."""
+    if not (methods.METHODS[params.method].navigation and scenario.navigation.enabled and len(scenario.obstacles)):
+        return None
+    goals = [np.asarray(takeoff_ned_m, dtype=float).reshape(3)]
+    goals += [np.asarray(slots, dtype=float)[index] for slots in scenario.formations.values()]
+    goals = np.unique(np.round(np.array(goals), 9), axis=0)
+    points = np.vstack([scenario.starts_ned_m, *scenario.formations.values()])
+    return GoalNavigation(NavigationField(scenario.obstacles, goals, points, scenario.navigation, scenario.geofence))
+
+
+def tick_setup(params: ApfParams, scenario: Any, cfg: Any, limits: Any = None,
+               navigation: GoalNavigation | None = None) -> TickSetup:
     """A node's TickSetup from its (limited) params, the scenario, its ``guidance:`` section and the
     autopilot's limits (None: not read). ``method: safe`` gets the scenario's safety margins widened by
     ``guidance.tracking_margin_m`` where the autopilot follows velocity targets (it lags the reference): the
@@ -144,7 +169,8 @@ def tick_setup(params: ApfParams, scenario: Any, cfg: Any, limits: Any = None) -
     return TickSetup(params, scenario.obstacles, scenario.geofence, cfg.geofence_margin_m, cfg.setpoint,
                      cfg.velocity_barrier, barrier_params(acc, cfg.velocity_response_s, params.body_size_m,
                                                           params.v_max_mps),
-                     cfg.velocity_response_s, safety=safety, reference_slack_mps=cfg.reference_slack_mps)
+                     cfg.velocity_response_s, safety=safety, reference_slack_mps=cfg.reference_slack_mps,
+                     navigation=navigation if safety is not None else None)
 
 
 class NeighbourView:
@@ -274,13 +300,14 @@ class TickBatcher:
             pos = np.array([group[i][1].pos_ned_m for i in rows], dtype=float)
             vel = np.array([group[i][1].vel_ned_mps for i in rows], dtype=float)
             goal = np.array([goals[i] for i in rows], dtype=float)
-        ref = dt = None
+        ref = dt = navs = None
         if setup.safe:
             refs = [group[i][0].reference(group[i][1]) for i in rows]
             ref = np.array([r for r, _ in refs], dtype=float).reshape(-1, 3)
             dt = np.array([d for _, d in refs], dtype=float)
+            navs = [getattr(group[i][0].setup, "navigation", None) for i in rows]   # each row its own goals
         try:
-            return compute(ids, pos, vel, goal, setup, snap, ref, dt)
+            return compute(ids, pos, vel, goal, setup, snap, ref, dt, navs)
         except ValueError:
             return None
 

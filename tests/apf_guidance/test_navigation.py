@@ -75,3 +75,22 @@ def test_params_are_validated():
         NavigationParams(cell_m=0.0)
     with pytest.raises(ValueError, match="max_cells"):
         NavigationParams(max_cells=10)
+
+
+def test_goal_navigation_looks_goals_up_and_rows_without_one_fly_the_paper(cup_field):
+    """A node's field is found by its goal; a row whose goal is not in it (or that has none) gets exactly the
+    paper's attraction and weight 0, and a row whose goal is in it the field's own answer."""
+    from apf_guidance.navigation import GoalNavigation, RowNavigation
+
+    obs, start, goal, nav = cup_field
+    gn = GoalNavigation(nav)
+    other = goal + [0.0, 5.0, 0.0]
+    np.testing.assert_array_equal(gn.index_of(np.array([goal, other, goal + 1e-9])), [0, -1, 0])
+    pos = np.array([start, start, start])
+    rows = RowNavigation([gn, gn, None], np.array([goal, other, goal]))
+    f, w = rows.attraction(pos, np.arange(3), k_att=2.0)
+    f0, w0 = nav.attraction(start[None], np.array([0]), k_att=2.0)
+    np.testing.assert_array_equal(f[0], f0[0])
+    assert w[0] == w0[0] > 0                                    # behind the cup: geodesic
+    np.testing.assert_array_equal(f[1:], -2.0 * (pos[1:] - np.array([other, goal])))
+    np.testing.assert_array_equal(w[1:], 0.0)

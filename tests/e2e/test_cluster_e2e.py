@@ -117,9 +117,10 @@ def test_dense_swap_flies_the_safety_layer(tmp_path):
 
 def test_threat_crossing_the_formation_is_dodged(tmp_path):
     """Issue 8: a threat at 1.5 x v_max aimed at the centre UAV of a hovering 3x3 formation: no hit, no
-    UAV-UAV collision, all back in their slots (the run completes only after 15 s back in place)."""
+    UAV-UAV collision, all back in their slots (the run completes only after 25 s back in place; the threat
+    reaches the formation ~27 s after the start, after the take-off climb even on a loaded machine)."""
     rc, text = _spawn(tmp_path, "--scenario", str(CONFIGS / "threat_cross.yaml"), "--flavor", "ardupilot",
-                      "--single-process", "--hold", "15", "--base-port", str(cluster_base(9)), timeout_s=220)
+                      "--single-process", "--hold", "25", "--base-port", str(cluster_base(9)), timeout_s=220)
     _assert_ok(rc, text, 9)
     min_thr = [float(r[5]) for r in _table(text, 9)]
     assert 0.25 < min(min_thr) < 3.0, min_thr        # it did come through the formation, and hit nobody
