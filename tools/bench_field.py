@@ -4,11 +4,15 @@
 (b) one ``field.accelerations`` call for N = 9, 100, 1,000, 10,000 UAVs (3 m lattice jittered by 0.3 m at
     10 m altitude, up to three layers, the seven obstacles of hundred_uavs.yaml and two threats inside the cluster);
 (c) the slow per-pair reference (``apf_guidance.reference``) on the same inputs, side by side: the speed
-    ratio and the max abs difference of the accelerations (raw and limited).
+    ratio and the max abs difference of the accelerations (raw and limited);
+(d) the field beside field + safety layer (``method.command("safe")``: what ``method: safe`` costs per step)
+    on the same inputs with velocities ~N(0, 0.5) m/s and the geofence of hundred_uavs.yaml, interleaved in
+    one loop, CPU time (time.process_time); N = 1 is one node with the other 99 UAVs as its neighbours.
 
-Medians of ``--repeats`` runs, wall clock (time.perf_counter), single process.
+Medians of ``--repeats`` runs, wall clock (time.perf_counter) for (a)-(c), single process.
 
     python tools/bench_field.py                 # about a minute
+    python tools/bench_field.py --only-safety   # (d) alone
 """
 
 from __future__ import annotations
@@ -57,21 +61,63 @@ def cluster_inputs(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.nd
     return pos, vel, goal, threats
 
 
+def safety_line(n: int, sc, repeats: int) -> str:
+    """(d): one step of the field and of field + safety layer, interleaved, CPU-time medians."""
+    from apf_guidance.method import command
+
+    p = sc.params
+    tv = np.array([[0.0, -2.0, 0.0], [1.0, 0.0, 0.0]])
+    pos, vel, goal, thr = cluster_inputs(100 if n == 1 else n)
+    vel = 0.5 * vel
+    kw: dict = {}
+    if n == 1:
+        kw = {"others_m": pos, "others_vel_mps": vel, "self_ids": np.array([0]), "others_ids": np.arange(100)}
+        pos, vel, goal = pos[:1], vel[:1], goal[:1]
+    field = partial(accelerations, pos, vel, goal, p, sc.obstacles, thr, kw.get("others_m"), kw.get("self_ids"),
+                    kw.get("others_ids"))
+    safe = partial(command, "safe", pos, vel, goal, p, sc.obstacles, thr, tv, sc.geofence, sc.safety, **kw)
+    t_f, t_s = [], []
+    for _ in range(repeats):
+        t0 = time.process_time()
+        field()
+        t1 = time.process_time()
+        safe()
+        t2 = time.process_time()
+        t_f.append(t1 - t0)
+        t_s.append(t2 - t1)
+    f, s = statistics.median(t_f) * 1e3, statistics.median(t_s) * 1e3
+    p99 = float(np.percentile(t_s, 99)) * 1e3
+    return f"{'1 (+99)' if n == 1 else n:>8} {f:9.3f} {s:8.3f} {s / f:6.1f} {p99:11.3f}"
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--sizes", type=int, nargs="+", default=[9, 100, 1000, 10000])
     ap.add_argument("--reference-max-n", type=int, default=1000, help="skip the slow reference above this N")
+    ap.add_argument("--safety-sizes", type=int, nargs="+", default=[1, 9, 100], help="(d): 1 = one node + 99")
+    ap.add_argument("--only-safety", action="store_true", help="run (d) alone")
     args = ap.parse_args(argv)
     print(f"python {platform.python_version()}, numpy {np.__version__}, {os.cpu_count()} CPUs, "
           f"OPENBLAS_CORETYPE={os.environ.get('OPENBLAS_CORETYPE', '(unset)')}; medians of {args.repeats}")
 
     sc = load_scenario(ROOT / "configs" / "hundred_uavs.yaml")
+    if args.only_safety:
+        print("(d) field vs field + safety layer per step, CPU ms (medians), interleaved")
+        print(f"{'N':>8s} {'field_ms':>9s} {'safe_ms':>8s} {'ratio':>6s} {'safe_p99_ms':>11s}")
+        for n in args.safety_sizes:
+            print(safety_line(n, sc, max(20, args.repeats * 10)))
+        return 0
     rollout(sc, steps=50, record=False)                                   # warm-up
     for record in (False, True):
         t = median_time(partial(rollout, sc, steps=1500, record=record), args.repeats)
         print(f"(a) hundred_uavs, 100 UAVs x 1500 steps, record={record}: {t:.3f} s wall "
               f"({t / 1500 * 1e3:.3f} ms/step)")
+
+    print("(d) field vs field + safety layer per step, CPU ms (medians), interleaved")
+    print(f"{'N':>8s} {'field_ms':>9s} {'safe_ms':>8s} {'ratio':>6s} {'safe_p99_ms':>11s}")
+    for n in args.safety_sizes:
+        print(safety_line(n, sc, max(20, args.repeats * 10)))
 
     print("(b,c) one field step (field.accelerations) vs the per-pair reference")
     print(f"{'N':>7s} {'field_ms':>9s} {'reference_ms':>13s} {'ratio':>7s} {'max|d raw|':>11s} {'max|d cmd|':>11s}"

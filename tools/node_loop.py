@@ -201,21 +201,22 @@ def fly(seed: int, knobs: LoopKnobs = LoopKnobs(), scenario_path: Path | Scenari
                                       a["heading"], a["hor_velocity"], a["ver_velocity"], a["flags"], stamp(t))
         traffic.prune(t)
         due_rows = np.flatnonzero((k - lpn_phase) % lpn_every == 0)
-        for i in due_rows:
-            if rng.random() < knobs.stale_fraction:      # arrived later than 3 T: refused, nothing sent
-                stale += 1
-                continue
+        # own states that arrived later than 3 T are refused (nothing sent); the rest tick in one batch, as
+        # the nodes of one process whose telemetry arrived in one event-loop iteration do (tick.TickBatcher)
+        rows = [int(i) for i in due_rows if rng.random() >= knobs.stale_fraction]
+        stale += len(due_rows) - len(rows)
+        if rows:
             snap = traffic.snapshot(t, cfg.extrapolate)
-            r = ref[i:i + 1] if np.isfinite(ref[i]).all() else None
-            res = compute(sysids[i:i + 1], swarm.pos[i:i + 1].copy(), swarm.vel[i:i + 1].copy(), goals[i:i + 1],
-                          setup, snap, r, np.array([t - ref_t[i]]), [navs[i]])
-            ticks += 1
+            res = compute(sysids[rows], swarm.pos[rows].copy(), swarm.vel[rows].copy(), goals[rows], setup, snap,
+                          ref[rows].copy(), t - ref_t[rows], [navs[i] for i in rows])
+            ticks += len(rows)
             if res.safety_infeasible is not None:
-                infeasible += int(res.safety_infeasible[0])
-            v = res.vel_target_ned_mps[0]
-            ref[i], ref_t[i] = v, t
-            delay = knobs.loop_delay_s + rng.uniform(-1.0, 1.0) * knobs.loop_delay_s
-            inbox.append((t + delay, int(i), v.copy()))
+                infeasible += int(np.sum(res.safety_infeasible))
+            for k_row, i in enumerate(rows):
+                v = res.vel_target_ned_mps[k_row]
+                ref[i], ref_t[i] = v, t
+                delay = knobs.loop_delay_s + rng.uniform(-1.0, 1.0) * knobs.loop_delay_s
+                inbox.append((t + delay, i, v.copy()))
     final = float(np.max(np.linalg.norm(swarm.pos - goals, axis=1)))
     return LoopResult(seed, min_thr, min_pair, worst, stale, ticks, infeasible, final, min_obs)
 
@@ -249,19 +250,29 @@ def main(argv: list[str] | None = None) -> int:
                           tracking_margin_m=m, guidance=extra, safety=safety)
         seeds = range(a.first_seed, a.first_seed + a.seeds)
         job = partial(fly, knobs=knobs, scenario_path=a.scenario, duration_s=a.duration)
-        if a.processes > 1:
-            with ProcessPoolExecutor(a.processes) as pool:
-                res = list(pool.map(job, seeds))
-        else:
-            res = [job(s) for s in seeds]
+        res = []
+        pool = ProcessPoolExecutor(a.processes) if a.processes > 1 else None
+        try:
+            for r in (pool.map(job, seeds) if pool is not None else map(job, seeds)):
+                res.append(r)
+                print(f"  seed {r.seed}: threat clearance {r.min_threat_clearance_m:.2f} m (sysid {r.worst_sysid}), "
+                      f"UAV-UAV {r.min_pair_m:.2f} m, obstacle {r.min_obstacle_m:.2f} m, farthest from its goal at the end "
+                      f"{r.final_err_m:.2f} m, stale {r.stale_states}, infeasible {r.infeasible}", flush=True)
+        finally:
+            if pool is not None:
+                pool.shutdown()
         thr = np.array([r.min_threat_clearance_m for r in res])
         pair = np.array([r.min_pair_m for r in res])
-        hits = int(np.sum(thr < 0.25))
-        worst = res[int(np.argmin(thr))]
-        print(f"margin {m if m is not None else 'config'}: threat clearance min {thr.min():.2f} m "
-              f"(seed {worst.seed}, sysid {worst.worst_sysid}), p5 {np.percentile(thr, 5):.2f}, median "
-              f"{np.median(thr):.2f}; hits (< 0.25 m) {hits}/{len(res)}; below 0.3 m {int(np.sum(thr < 0.3))}; "
-              f"min UAV-UAV {pair.min():.2f} m; infeasible ticks {sum(r.infeasible for r in res)}")
+        final = np.array([r.final_err_m for r in res])
+        line = f"margin {m if m is not None else 'config'}: "
+        if np.isfinite(thr).any():
+            worst = res[int(np.argmin(thr))]
+            line += (f"threat clearance min {thr.min():.2f} m (seed {worst.seed}, sysid {worst.worst_sysid}), p5 "
+                     f"{np.percentile(thr, 5):.2f}, median {np.median(thr):.2f}; hits (< 0.25 m) "
+                     f"{int(np.sum(thr < 0.25))}/{len(res)}; below 0.3 m {int(np.sum(thr < 0.3))}; ")
+        line += (f"min UAV-UAV {pair.min():.2f} m; farthest from its goal at the end {final.max():.2f} m; "
+                 f"infeasible ticks {sum(r.infeasible for r in res)}")
+        print(line)
     return 0
 
 
