@@ -46,7 +46,7 @@ from apf_guidance.frames import GeoOrigin, ned_to_geodetic  # noqa: E402
 from apf_guidance.node import flavours as node_flavours  # noqa: E402
 from apf_guidance.node.autopilot_setup import decide_limits  # noqa: E402
 from apf_guidance.node.config import load_guidance  # noqa: E402
-from apf_guidance.node.tick import compute, node_navigation, tick_setup  # noqa: E402
+from apf_guidance.node.tick import compute, hold_for_stale, node_navigation, tick_setup  # noqa: E402
 from apf_guidance.node.world import SwarmFrame, Traffic  # noqa: E402
 from apf_guidance.scenario import Scenario, load_scenario  # noqa: E402
 from sim_autopilot import flavours as emu_flavours  # noqa: E402
@@ -115,7 +115,7 @@ def fly(seed: int, knobs: LoopKnobs = LoopKnobs(), scenario_path: Path | Scenari
     home = GeoOrigin(sc.home_lat_deg, sc.home_lon_deg, sc.home_alt_msl_m)
     frame = SwarmFrame(home)
     traffic = Traffic(frame, cfg.neighbour_timeout_s, cfg.threat_timeout_s,
-                      {th.name: th.radius_m for th in sc.threats}, cfg.threat_radius_m)
+                      {th.name: th.radius_m for th in sc.threats}, cfg.threat_radius_m, frozenset(sc.sysids))
 
     dt = 1.0 / PHYSICS_HZ
     sysids = np.array(sc.sysids)
@@ -157,6 +157,7 @@ def fly(seed: int, knobs: LoopKnobs = LoopKnobs(), scenario_path: Path | Scenari
 
     ref = np.full((n, 3), np.nan)
     ref_t = np.zeros(n)
+    holding = np.zeros(n, dtype=bool)   # the stale-neighbour hold of each node (tick.hold_for_stale)
     inbox: list[tuple[float, int, np.ndarray]] = []   # (apply at t, vehicle, velocity target)
     stale = ticks = infeasible = 0
     min_thr, min_pair, min_obs, worst = math.inf, math.inf, math.inf, -1
@@ -207,8 +208,11 @@ def fly(seed: int, knobs: LoopKnobs = LoopKnobs(), scenario_path: Path | Scenari
         stale += len(due_rows) - len(rows)
         if rows:
             snap = traffic.snapshot(t, cfg.extrapolate)
-            res = compute(sysids[rows], swarm.pos[rows].copy(), swarm.vel[rows].copy(), goals[rows], setup, snap,
-                          ref[rows].copy(), t - ref_t[rows], [navs[i] for i in rows])
+            pos_r, vel_r, ref_r, dt_r = swarm.pos[rows].copy(), swarm.vel[rows].copy(), ref[rows].copy(), t - ref_t[rows]
+            res = compute(sysids[rows], pos_r, vel_r, goals[rows], setup, snap, ref_r, dt_r, [navs[i] for i in rows])
+            res = hold_for_stale(res, sysids[rows], pos_r, vel_r, setup, snap, holding[rows], ref_r, dt_r)
+            if res.stale_hold is not None:
+                holding[rows] = res.stale_hold
             ticks += len(rows)
             if res.safety_infeasible is not None:
                 infeasible += int(np.sum(res.safety_infeasible))

@@ -17,11 +17,12 @@ import time
 from collections.abc import Sequence
 
 DEFAULT_PORT = 8765
+HEARTBEAT_PERIOD_S = 1.0   # the view's own GCS HEARTBEAT, as any ground station sends it
 LAYOUT = "configs/foxglove/cluster_layout.json"
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python3 -m apf_guidance.live", description=__doc__.split("\n\n")[0],
+def build_parser(prog: str = "python3 -m apf_guidance.live") -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--scenario", required=True, help="the cluster's scenario YAML (home, slots, obstacles, geofence)")
     p.add_argument("--connect", default="udpin:127.0.0.1:14550",
@@ -110,6 +111,7 @@ async def run(args: argparse.Namespace) -> int:
     static_period_s = 5.0
     last_static = -1e18
     last_trails = -1e18
+    last_heartbeat = -1e18
     t_end = None if args.duration is None else time.monotonic() + args.duration
     try:
         while not stop.is_set() and (t_end is None or time.monotonic() < t_end):
@@ -121,6 +123,9 @@ async def run(args: argparse.Namespace) -> int:
                 last_static = now
                 server.log("/tf", scene.tf(t_ns), t_ns)
                 server.log("/scene/scenario", scene.static_scene(scenario, t_ns), t_ns)
+            if now - last_heartbeat >= HEARTBEAT_PERIOD_S:
+                last_heartbeat = now
+                listener.heartbeat()
             frame = picture.frame(now)
             server.log("/scene/vehicles", scene.vehicles_scene(frame, t_ns, diameter), t_ns)
             server.log("/scene/formation", scene.formation_scene(frame, t_ns), t_ns)
@@ -143,8 +148,8 @@ async def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+def main(argv: Sequence[str] | None = None, prog: str = "python3 -m apf_guidance.live") -> int:
+    args = build_parser(prog).parse_args(argv)
     try:
         return asyncio.run(run(args))
     except KeyboardInterrupt:

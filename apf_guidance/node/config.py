@@ -25,7 +25,11 @@ class GuidanceSection(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     telemetry_timeout_s: Positive = 0.5       # own LOCAL_POSITION_NED older than this: stop commanding
-    neighbour_timeout_s: Positive = 2.0       # drop a neighbour (GLOBAL_POSITION_INT) older than this
+    neighbour_timeout_s: Annotated[float, Field(gt=0, le=5, allow_inf_nan=False)] = 1.0
+                                              # a neighbour (GLOBAL_POSITION_INT) is fresh this long after its
+                                              # last report (10 periods at neighbour_rate_hz); then a formation
+                                              # member is stale and a vehicle within its reach holds
+                                              # (apf_guidance/neighbour_freshness.py), any other sysid is dropped
     threat_timeout_s: Positive = 3.0          # drop a threat (ADSB_VEHICLE) older than this
     heartbeat_period_s: Positive = 1.0        # companion HEARTBEAT period (wall-clock seconds)
     command_timeout_s: Positive = 1.0         # wait this long (wall) for a COMMAND_ACK before a retry
@@ -56,6 +60,7 @@ class GuidanceSection(BaseModel):
     read_autopilot_limits: bool = True        # read the tilt/accel/speed/timeout parameters and fly inside them
     max_stop_distance_m: Positive = 10.0      # refuse to fly if the vehicle could travel further after the node dies
     log_every: Annotated[int, Field(ge=1)] = 5  # state log: every k-th tick (5: 10 Hz at T = 0.02 s)
+    signing_key_file: str | None = None       # MAVLink 2 signing key file (relative to this file; --signing-key wins)
 
 
 def load_guidance(scenario: Scenario) -> GuidanceSection:
@@ -79,3 +84,4 @@ class NodeSettings:
     flavor: str = "auto"           # auto: from the HEARTBEAT's autopilot field; else a name in flavours.py (CLI-checked)
     log_path: str | None = None
     statustext: bool = True        # report events to the GCS with STATUSTEXT
+    debug_vect_hz: float = 5.0     # DEBUG_VECT APF_ATT/APF_REP/APF_SAF per second with the setpoints (0: off)

@@ -34,6 +34,7 @@ from .autopilot_limits import AutopilotLimits
 from .autopilot_setup import AutopilotRequests, decide_limits
 from .commands import Commander
 from .config import GuidanceSection, NodeSettings
+from .debug_vectors import DebugVectors
 from .flavours import REGISTRY
 from .link import Link, mavlink
 from .mission import Mission
@@ -69,7 +70,8 @@ class GuidanceNode:
         frame = traffic.frame if traffic is not None else SwarmFrame(home)
         self.own = OwnPicture(frame)
         self.traffic = traffic or Traffic(frame, cfg.neighbour_timeout_s, cfg.threat_timeout_s,
-                                          {th.name: th.radius_m for th in scenario.threats}, cfg.threat_radius_m)
+                                          {th.name: th.radius_m for th in scenario.threats}, cfg.threat_radius_m,
+                                          frozenset(scenario.sysids))
         self.role = SwarmRole(traffic_owner, traffic_sources)
         self.decoder = pr.Decoder(self.sysid, settings.compid, self.role.hears, frozenset(scenario.sysids))
         self.encoder = pr.Encoder(link.mav, self.sysid)
@@ -95,6 +97,9 @@ class GuidanceNode:
         self.limits_known = not cfg.read_autopilot_limits   # no setpoint before the flight limits are set
         self.barrier_cuts = 0            # ticks whose velocity target the stopping-distance barrier cut
         self.extrapolate = cfg.extrapolate
+        self.holding_stale = False       # braking/holding for a stale formation neighbour (tick.hold_for_stale)
+        self._hold_since: float | None = None
+        self._hold_last_t = 0.0
         # method: safe: the geodesic field of this node's own goals, built here, before anything flies
         self.navigation = node_navigation(self.params, scenario, self.mission.index, self.mission.takeoff_point)
         self.setup = tick_setup(self.params, self.scenario, self.cfg, self.limits, self.navigation)
@@ -124,6 +129,9 @@ class GuidanceNode:
         # a fraction of a period: the phases differ by sysid, so the nodes of one process spread their work
         self._log_count = self.sysid % cfg.log_every
         self._phase = (self.sysid % 50) / 50.0
+        # the command's attraction/repulsion/safety parts for the ground station (DEBUG_VECT), None: off
+        self.debug_vectors = (DebugVectors(link.mav, link.send, self.params.mass_kg, settings.debug_vect_hz,
+                                           self.sysid) if settings.debug_vect_hz > 0 else None)
 
     # ------------------------------------------------------------------------------------- reporting
     def now_s(self) -> float | None:
@@ -305,6 +313,7 @@ class GuidanceNode:
             self.barrier_cuts += 1
         if res.safety_infeasible is not None and res.safety_infeasible[row]:
             self.stats.safety_infeasible += 1
+        self._track_stale_hold(now, res, row)
         # the reference of method: safe lives only while the stream does
         vt = res.vel_target_ned_mps
         self._ref_vel, self._ref_t = (vt[row].copy(), now) if (sent and vt is not None) else (None, now)
@@ -320,6 +329,8 @@ class GuidanceNode:
             if last is not None:
                 self._max_gap_s = max(self._max_gap_s, now - last)
             self._last_sp_t = now
+            if self.debug_vectors is not None:
+                self.debug_vectors.after_tick(now, res, row)
         else:
             self._stream_since = None
         self.stats.ticks += 1
@@ -329,6 +340,25 @@ class GuidanceNode:
             if self._log_count >= self.cfg.log_every:
                 self._log_count = 0
                 self.log.tick(st, goal, res, row, sent)
+
+    def _track_stale_hold(self, now: float, res: TickResult, row: int) -> None:
+        """The hold for stale neighbours: counted (stats) and one log line where it starts and ends."""
+        ids = np.zeros(0, dtype=np.int64) if res.stale_ids is None else res.stale_ids
+        self.stats.neighbours_stale = int(np.count_nonzero(ids != self.sysid))
+        hold = res.stale_hold is not None and bool(res.stale_hold[row])
+        if self.holding_stale:
+            self.stats.hold_stale_s += max(0.0, now - self._hold_last_t)
+        self._hold_last_t = now
+        if hold and not self.holding_stale:
+            near = ids[res.stale_near[row]]
+            self.stats.stale_holds += 1
+            self._hold_since = now
+            self.report("stale", f"neighbour(s) {', '.join(str(int(s)) for s in near)} not heard for "
+                                 f">{self.cfg.neighbour_timeout_s:g} s and within reach: braking to hold")
+        elif self.holding_stale and not hold:
+            held = now - (self._hold_since if self._hold_since is not None else now)
+            self.report("resume", f"neighbours heard again (or out of reach) after {held:.1f} s: flying on")
+        self.holding_stale = hold
 
     def _flush_mission_events(self) -> None:
         events, self.mission.events = self.mission.events, []
@@ -444,7 +474,9 @@ class GuidanceNode:
             t.cancel()
         await asyncio.gather(*self._tasks, return_exceptions=True)
         self.log.stats(self.now_s(), self)
-        log.warning(self.stats.line(self.sysid))      # the run's final numbers, one parseable line
+        rejected = getattr(self.link, "signing_rejected", lambda: None)()
+        extra = None if rejected is None else {"signing_rejected": rejected}
+        log.warning(self.stats.line(self.sysid, extra))      # the run's final numbers, one parseable line
         self.link.close()
 
 
