@@ -18,7 +18,7 @@ import node_loop  # noqa: E402
 
 from apf_guidance.scenario import parse_scenario  # noqa: E402
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
 
 
 def test_knife_edge_threat_keeps_a_margin_through_the_airframe():
