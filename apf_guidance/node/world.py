@@ -29,7 +29,8 @@ class AutopilotClock:
     """Autopilot time between telemetry messages, and how late each sample arrived.
 
     ``rate`` (autopilot seconds per wall second: the emulator's speed-up, 1 on real hardware) is measured
-    between least-delayed samples up to RATE_BASELINE_S apart, so arrival jitter hardly moves it. A sample's
+    between the least-delayed samples of 0.5-s buckets up to RATE_BASELINE_S apart, so arrival jitter and a
+    start-up burst of queued samples hardly move it. A sample's
     delay is its arrival offset (``wall - boot / rate``) above the smallest offset of the last DELAY_WINDOW_S:
     the time it queued somewhere (socket, router, a stalled node), in autopilot seconds. A jump back in time
     (a reboot) resets both.
@@ -51,7 +52,9 @@ class AutopilotClock:
         self.rate = 1.0
         self.delay_s = 0.0                            # the last sample's delay (autopilot s), see delay_of
         self._win: deque[tuple[float, float]] = deque()    # (wall, boot), offsets increasing: a sliding minimum
-        self._hist: deque[tuple[float, float]] = deque()   # (wall, boot) of past window minima, the rate baseline
+        self._hist: deque[tuple[float, float]] = deque()   # (wall, boot): each bucket's least-delayed sample
+        self._bucket_start = -math.inf
+        self._startup_bucket = True
 
     def _offset(self, wall_s: float, boot_s: float) -> float:
         return wall_s - boot_s / self.rate
@@ -61,6 +64,8 @@ class AutopilotClock:
             self.rate = 1.0                             # the autopilot rebooted
             self._win.clear()
             self._hist.clear()
+            self._bucket_start = -math.inf
+            self._startup_bucket = True
         self.boot_s, self.wall_s = boot_s, wall_s
         o = self._offset(wall_s, boot_s)
         while self._win and self._offset(*self._win[-1]) >= o:
@@ -68,14 +73,22 @@ class AutopilotClock:
         self._win.append((wall_s, boot_s))
         while len(self._win) > 1 and self._win[0][0] < wall_s - self.DELAY_WINDOW_S:
             self._win.popleft()
-        lead = self._win[0]
-        if not self._hist or wall_s - self._hist[-1][0] >= self._HIST_EVERY_S:
-            self._hist.append(lead)
-        while len(self._hist) > 1 and self._hist[0][0] < wall_s - self.RATE_BASELINE_S:
+        # the rate baseline: the least-delayed sample of each HIST_EVERY_S bucket (a start-up burst of queued
+        # samples is replaced by the on-time ones of its bucket), first bucket to newest
+        if not self._hist or wall_s - self._bucket_start >= self._HIST_EVERY_S:
+            self._hist.append((wall_s, boot_s))
+            self._bucket_start = wall_s
+        elif o < self._offset(*self._hist[-1]):
+            self._hist[-1] = (wall_s, boot_s)
+        if self._startup_bucket and len(self._hist) >= 3:
+            self._hist.popleft()    # its samples were compared at the default rate 1: its best may be a late one
+            self._startup_bucket = False
+        while len(self._hist) > 2 and self._hist[0][0] < wall_s - self.RATE_BASELINE_S:
             self._hist.popleft()
-        w0, b0 = self._hist[0]
-        if lead[0] - w0 >= 0.2:
-            r = (lead[1] - b0) / (lead[0] - w0)
+        # the newest end is the last complete bucket: the current one's best may still be a late sample
+        (w0, b0), (w1, b1) = self._hist[0], self._hist[-2] if len(self._hist) >= 3 else self._hist[-1]
+        if w1 - w0 >= 0.2:
+            r = (b1 - b0) / (w1 - w0)
             if 0.01 < r < 1000.0:
                 self.rate = r
         self.delay_s = max(0.0, self.delay_of(boot_s, wall_s))
@@ -83,7 +96,7 @@ class AutopilotClock:
     @property
     def settled(self) -> bool:
         """The rate's baseline spans SETTLED_S: the delay estimate is evidence (the first 2-3 wall s it is not)."""
-        return len(self._hist) > 1 and self._win[0][0] - self._hist[0][0] >= self.SETTLED_S
+        return not self._startup_bucket and self._hist[-2][0] - self._hist[0][0] >= self.SETTLED_S
 
     def delay_of(self, boot_s: float, wall_s: float) -> float:
         """How much later (autopilot s) a sample stamped ``boot_s`` arrived at ``wall_s`` than the least-delayed

@@ -21,17 +21,32 @@ def test_clock_rate_follows_a_speedup_and_now_extrapolates():
 
 def test_clock_delay_is_measured_against_the_least_delayed_sample():
     c = AutopilotClock()
-    for k in range(20):
+    for k in range(200):                       # 4 s on time: the rate's baseline has settled
         c.update(1.0 + 0.02 * k, 100.0 + 0.02 * k)
-    assert c.delay_s == pytest.approx(0.0, abs=1e-9)
+    assert c.settled and c.delay_s == pytest.approx(0.0, abs=1e-9)
     # the next sample arrives 0.1 s late; one that arrives early becomes the new reference
-    assert c.delay_of(1.40, 100.50) == pytest.approx(0.1)
-    c.update(1.40, 100.50)
-    assert c.delay_s == pytest.approx(0.1)
-    c.update(1.52, 100.52)                     # on time again
+    assert c.delay_of(5.0, 104.10) == pytest.approx(0.1)
+    c.update(5.0, 104.10)
+    assert c.delay_s == pytest.approx(0.1, abs=2e-3)
+    c.update(5.12, 104.12)                     # on time again
     assert c.delay_s == pytest.approx(0.0, abs=0.01)
-    c.update(1.60, 100.58)                     # 20 ms earlier than the reference predicts: the new reference
-    assert c.delay_s == 0.0 and c.delay_of(1.62, 100.60) == pytest.approx(0.0, abs=5e-3)
+    c.update(5.20, 104.18)                     # 20 ms earlier than the reference predicts: the new reference
+    assert c.delay_s == 0.0 and c.delay_of(5.22, 104.20) == pytest.approx(0.0, abs=5e-3)
+
+
+def test_a_start_up_burst_of_queued_samples_does_not_bias_the_rate():
+    """The first samples queued while the node started (150 ms late) at a speed-up of 0.5: once settled, on-time
+    samples read as on time (a biased rate read tens of ms of false delay and refused a node's start)."""
+    rng = np.random.default_rng(0)
+    c = AutopilotClock()
+    worst = 0.0
+    for k in range(1500):
+        boot = 1.0 + 0.02 * k
+        c.update(boot, 100.0 + boot / 0.5 + rng.exponential(0.003) + (0.15 if k < 8 else 0.0))
+        if c.settled:
+            worst = max(worst, c.delay_s)
+    assert c.settled and c.rate == pytest.approx(0.5, rel=1e-3)
+    assert worst < 0.02                        # the arrival jitter (exp 3 ms wall = 1.5 ms autopilot), not 60 ms
 
 
 def test_clock_reboot_resets_the_estimates():
