@@ -1,5 +1,6 @@
 """Benchmark the emulator: N vehicles in one process, LOCAL_POSITION_NED at 50 Hz each, neighbour relay,
-and 50 Hz acceleration setpoints in from one load-generator process; prints CPU use and achieved rates.
+and a setpoint in for every LOCAL_POSITION_NED out (as the nodes answer; ``--paced``: 50 Hz of wall time)
+from one load-generator process; prints CPU use per simulated second and achieved rates.
 
     python tools/bench_emulator.py --n 100 --seconds 20 [--relay-rate 10] [--no-relay-batch] [--hogs 2]
 
@@ -41,6 +42,9 @@ def main() -> None:
     ap.add_argument("--no-relay-batch", action="store_true")
     ap.add_argument("--setpoint-rate", type=float, default=50.0)
     ap.add_argument("--hogs", type=int, default=0, help="CPU-hog processes to run beside the emulator")
+    ap.add_argument("--paced", action="store_true",
+                    help="setpoints at --setpoint-rate of wall time, not one per LOCAL_POSITION_NED (on a loaded "
+                         "machine a lagging emulator then gets more setpoints per simulated second)")
     args = ap.parse_args()
     load0 = os.getloadavg()[0]
     stats_file = Path(tempfile.mkdtemp(prefix="bench_emulator_")) / "stats.json"
@@ -60,12 +64,15 @@ def main() -> None:
         sock.setblocking(False)
         sel.register(sock, selectors.EVENT_READ, s)
         socks[s] = sock
-    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
+    # stderr to a file: a pipe read only at the end fills up (64 KiB) and blocks the emulator's logging
+    err_file = open(stats_file.with_name("emulator.log"), "w+")  # noqa: SIM115 - closed in finally
+    proc = subprocess.Popen(cmd, stderr=err_file, text=True)
     enc = mavlink.MAVLink(None, 245, 190)
     packets = {s: mavlink.MAVLink_set_position_target_local_ned_message(0, s, 1, 1, 3135, 0, 0, 0, 0, 0, 0, 0, 0, 0,
                                                                          0, 0).pack(enc) for s in socks}
     addr: dict[int, tuple] = {}
     lpn = relay = other = 0
+    sim_ms = 0          # the newest time_boot_ms seen (the emulator's simulated time)
     warm_s = 3.0  # after the emulator's first datagram (its start-up, imports included, can take seconds)
     t_start = None
     cpu0 = None
@@ -79,9 +86,10 @@ def main() -> None:
                 t_start = next_sp = now
             if cpu0 is None and t_start is not None and now - t_start >= warm_s:
                 cpu0, t0, lpn, relay, other, sent_sp = _cpu_s(proc.pid), now, 0, 0, 0, 0
+                sim0_ms = sim_ms
             if cpu0 is not None and now - t0 >= args.seconds:
                 break
-            if now >= next_sp:
+            if args.paced and now >= next_sp:
                 next_sp += period
                 for s, a in addr.items():
                     socks[s].sendto(packets[s], a)
@@ -99,6 +107,10 @@ def main() -> None:
                         msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
                         if msgid == 32:
                             lpn += 1
+                            if not args.paced:
+                                sock.sendto(packets[key.data], a)
+                                sent_sp += 1
+                            sim_ms = max(sim_ms, int.from_bytes(data[i + 10:i + 14], "little"))
                         elif msgid == 33 and data[i + 5] != key.data:
                             relay += 1
                         else:
@@ -106,16 +118,22 @@ def main() -> None:
                         i += 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
         elapsed = time.monotonic() - t0
         cpu = _cpu_s(proc.pid) - cpu0
+        sim_s = (sim_ms - sim0_ms) / 1000.0
     finally:
         proc.terminate()
-        err = proc.communicate(timeout=20)[1]
+        proc.wait(timeout=20)
+        err_file.seek(0)
+        err = err_file.read()
+        err_file.close()
         for h in hogs:
             h.kill()
             h.wait()
     stats = [line for line in err.splitlines() if line.startswith("sim_autopilot t=")]
     print(f"load average before: {load0:.1f}; vehicles {n}, relay {args.relay_rate:g} Hz {'unbatched' if args.no_relay_batch else 'batched'}, "
           f"window {elapsed:.1f} s")
-    print(f"emulator CPU: {100 * cpu / elapsed:.0f}% of one core")
+    # per simulated second: on a loaded machine the share of a core is what the scheduler gave, not the need
+    print(f"emulator CPU: {cpu / max(sim_s, 1e-9):.3f} s per simulated s ({sim_s:.1f} simulated s in "
+          f"{elapsed:.1f} s wall: {100 * cpu / elapsed:.0f}% of one core)")
     print(f"LOCAL_POSITION_NED received: {lpn / elapsed / n:.1f} Hz per vehicle (target 50)")
     print(f"neighbour GLOBAL_POSITION_INT received: {relay / elapsed / n:.0f} msgs/s per vehicle "
           f"(target {args.relay_rate * (n - 1):.0f})")
