@@ -20,6 +20,8 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from apf_guidance import mavlink_wire
+
 HOST = "127.0.0.1"
 UNSIGNED_OK = frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
 
@@ -81,7 +83,11 @@ def signing_now() -> int:
 
 
 def pack(enc: mavlink.MAVLink, msg: mavlink.MAVLink_message) -> bytes:
-    data = msg.pack(enc)
+    """``msg`` framed by ``enc`` (its sequence number then advances); unsigned frames by struct + a C CRC
+    (apf_guidance/mavlink_wire.py, byte for byte pymavlink's), signed ones by pymavlink."""
+    data = None if enc.signing.sign_outgoing else mavlink_wire.pack(msg, enc.seq, enc.srcSystem, enc.srcComponent)
+    if data is None:
+        data = msg.pack(enc)
     enc.seq = (enc.seq + 1) % 256
     return data
 
@@ -98,7 +104,13 @@ class Decoder:
             self.mav.signing.allow_unsigned_callback = lambda _mav, msg_id: msg_id in UNSIGNED_OK
 
     def decode(self, data: bytes) -> tuple[list, int]:
-        """(accepted messages, number of packets dropped) for one datagram."""
+        """(accepted messages, number of packets dropped) for one datagram. Without a key, its unsigned
+        MAVLink 2 frames are decoded from the raw bytes (mavlink_wire, exactly pymavlink's result); a datagram
+        with anything else in it goes through pymavlink whole, which counts what it drops."""
+        if self.mav.signing.secret_key is None:
+            fast, rest = mavlink_wire.decode_frames(data)
+            if not rest:
+                return fast, 0
         mav = self.mav
         mav.buf = bytearray()
         mav.buf_index = 0
