@@ -1,6 +1,11 @@
 """The streams of every link: which message each vehicle sends to which peer, how often (in physics steps),
 and a heap that says what is due at each step. Rates change with SET_MESSAGE_INTERVAL and, on ArduPilot,
 REQUEST_DATA_STREAM; a new rate supersedes the old one's heap entries by a generation number.
+
+What one vehicle sends one peer in one step leaves as one datagram (MAVLink allows several frames in a
+datagram; routers and ground stations parse them as a stream): a vehicle's streams are phased alike, so its
+LOCAL_POSITION_NED, GLOBAL_POSITION_INT and 1 Hz messages share steps (hundred_short: 90 datagrams per
+vehicle per simulated second with the relay, 123 with one datagram per message).
 """
 
 from __future__ import annotations
@@ -11,6 +16,7 @@ from typing import TYPE_CHECKING
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from . import telemetry
+from .network import pack
 from .routing import PEER_GCS, PEER_GUIDANCE
 
 if TYPE_CHECKING:
@@ -18,6 +24,7 @@ if TYPE_CHECKING:
 
 # default rates (Hz) of the messages that are not configured: everything else is 1 Hz
 FIXED_HZ = {M.MAVLINK_MSG_ID_HOME_POSITION: 0.5, M.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5}
+DATAGRAM_BYTES = 1400  # one step's frames for one peer are split above this (an Ethernet MTU with room)
 
 
 def steps_of(rate_hz: float, dt_s: float) -> int:
@@ -37,8 +44,10 @@ class Streams:
         v.streams[peer][msgid] = interval_steps
         v.gen[peer][msgid] = g = v.gen[peer].get(msgid, 0) + 1
         if interval_steps > 0:
-            # spread vehicles over the period so that not all send in the same step
-            first = self.emu.steps + 1 + (v.i * 7 + msgid) % interval_steps
+            # spread vehicles over the period so that not all send in the same step; a vehicle's own streams
+            # share a phase (steps k = 7 i mod interval), so what it sends in a step goes in one datagram
+            nxt = self.emu.steps + 1
+            first = nxt + (v.i * 7 - nxt) % interval_steps
             self._seq += 1
             heapq.heappush(self._heap, (first, self._seq, v.i, peer, msgid, g))
 
@@ -67,13 +76,25 @@ class Streams:
                     self.set_interval(v, peer, msgid, self.default_steps(v, msgid, peer))
 
     def send_due(self, step: int) -> None:
-        """Send everything due at physics step ``step``."""
+        """Send everything due at physics step ``step``: one datagram per vehicle and peer."""
         emu, heap = self.emu, self._heap
+        out: dict[tuple[int, int], list[bytes]] = {}
         while heap and heap[0][0] <= step:
             _, _, i, peer, msgid, g = heapq.heappop(heap)
             v = emu.vehicles[i]
             if v.gen[peer].get(msgid) != g:
                 continue
-            emu.router.send_message(v, peer, msgid)
+            msg = telemetry.build(emu, v, msgid) if v.endpoint is not None else None
+            if msg is not None:
+                out.setdefault((i, peer), []).append(pack(v.enc[peer], msg))
             self._seq += 1
             heapq.heappush(heap, (step + v.streams[peer][msgid], self._seq, i, peer, msgid, g))
+        for (i, peer), frames in out.items():
+            v = emu.vehicles[i]
+            buf = b""
+            for f in frames:
+                if buf and len(buf) + len(f) > DATAGRAM_BYTES:
+                    v.endpoint.send(buf, v.peers[peer])
+                    buf = b""
+                buf += f
+            v.endpoint.send(buf, v.peers[peer])
