@@ -41,13 +41,55 @@ def _e7(deg: float) -> int:
     return int(round(float(deg) * 1e7))
 
 
+class GeodeticProjector:
+    """Local NED about ``home`` -> WGS-84 latitude, longitude (deg), altitude (m) for all vehicles at once:
+    pymap3d's ned2geodetic (You 2000, no iteration) with the origin's terms computed once and without its
+    per-call checks (100 vehicles: 169 -> 64 us, bench_hotpath.py codec); pymap3d where they matter (near
+    the Earth's axis or centre). Agrees with pymap3d to < 1e-9 deg, 1e-6 m (test_wire_fast_path.py)."""
+
+    def __init__(self, home) -> None:
+        import pymap3d
+
+        self.home = home
+        self.ell = pymap3d.Ellipsoid.from_name("wgs84")
+        self.a, self.b = self.ell.semimajor_axis, self.ell.semiminor_axis
+        self.e = math.sqrt(self.a ** 2 - self.b ** 2)
+        self.x0, self.y0, self.z0 = pymap3d.geodetic2ecef(home.lat_deg, home.lon_deg, home.alt_m, self.ell)
+        lat0, lon0 = math.radians(home.lat_deg), math.radians(home.lon_deg)
+        self.sl, self.cl, self.so, self.co = math.sin(lat0), math.cos(lat0), math.sin(lon0), math.cos(lon0)
+
+    def __call__(self, ned_m: np.ndarray):
+        n, e, up = ned_m[:, 0], ned_m[:, 1], -ned_m[:, 2]
+        t = self.cl * up - self.sl * n
+        x = self.x0 + (self.co * t - self.so * e)
+        y = self.y0 + (self.so * t + self.co * e)
+        z = self.z0 + (self.sl * up + self.cl * n)
+        a, b, E = self.a, self.b, self.e
+        r2 = x * x + y * y + z * z
+        u = np.sqrt(0.5 * (r2 - E * E) + 0.5 * np.hypot(r2 - E * E, 2 * E * z))
+        hxy = np.hypot(x, y)
+        if u.min() < 1.0 or hxy.min() < 1.0:   # the centre or the axis: pymap3d's special cases
+            return ned_to_geodetic(ned_m, self.home)
+        hue = np.hypot(u, E)
+        beta = np.arctan(hue / u * z / hxy)
+        beta += (b * u - a * hue + E * E) * np.sin(beta) / (a * hue / np.cos(beta) - E * E * np.cos(beta))
+        lat = np.degrees(np.arctan(a / b * np.tan(beta)))
+        lon = np.degrees(np.arctan2(y, x))
+        alt = np.hypot(z - b * np.sin(beta), hxy - a * np.cos(beta))
+        inside = x * x / (a * a) + y * y / (a * a) + z * z / (b * b) < 1
+        return lat, lon, np.where(inside, -alt, alt)
+
+
 def geodetic(emu: Emulator):
     """(lat, lon, alt) arrays of every vehicle, with positioning noise; computed once per physics step."""
     if emu._geo_step != emu.steps:
         pos = emu.pos
         if emu.cfg.noise_sigma_m > 0:
             pos = pos + emu.cfg.noise_sigma_m * emu.rng.standard_normal(pos.shape)
-        emu._geo = ned_to_geodetic(pos, emu.home)
+        proj = getattr(emu, "_geo_projector", None)
+        if proj is None or proj.home is not emu.home:
+            proj = emu._geo_projector = GeodeticProjector(emu.home)
+        emu._geo = proj(pos)
         emu._geo_step = emu.steps
     return emu._geo
 

@@ -64,3 +64,18 @@ def test_pack_is_pymavlinks_unsigned_and_pymavlink_itself_signed():
     rx = M.MAVLink(None)
     rx.signing.secret_key = bytes(32)
     assert rx.parse_buffer(frame)[0]._signed
+
+
+def test_geodetic_projector_agrees_with_pymap3d():
+    import numpy as np
+
+    from apf_guidance.frames import GeoOrigin, ned_to_geodetic
+    from sim_autopilot.telemetry import GeodeticProjector
+
+    rng = np.random.default_rng(5)
+    for home in (GeoOrigin(47.397742, 8.545594, 488.0), GeoOrigin(-33.9, 151.2, 10.0), GeoOrigin(0.0, -179.99, 0.0),
+                 GeoOrigin(89.9, 10.0, 3000.0)):
+        ned = rng.normal(0.0, 1.0, (500, 3)) * np.array([3000.0, 3000.0, 200.0])
+        want, got = ned_to_geodetic(ned, home), GeodeticProjector(home)(ned)
+        assert np.abs(got[0] - want[0]).max() < 1e-9 and np.abs(got[1] - want[1]).max() < 1e-9
+        assert np.abs(got[2] - want[2]).max() < 1e-6
