@@ -11,6 +11,8 @@ Two implementations behind one small interface, chosen by :func:`open_link` (tes
   ``udpout:``); a reader thread hands messages to the event loop.
 
 Malformed input (bad CRC, unknown id, truncated frames) becomes pymavlink's BAD_DATA and is counted.
+On a link without a signing key, the unsigned MAVLink 2 frames of a datagram are decoded from the raw bytes
+(``apf_guidance.mavlink_wire``: the same messages pymavlink gives); whatever else it holds goes to pymavlink.
 """
 
 from __future__ import annotations
@@ -26,6 +28,8 @@ from typing import Any
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
+
+from .. import mavlink_wire  # noqa: E402
 
 OnMessage = Callable[[Any, float, Any], None]   # (message, wall_s at arrival, source address or None)
 AUTOPILOT_COMPID = 1
@@ -95,27 +99,32 @@ def skip_frames(data: bytes, skip_ids: frozenset[int], keep_src: frozenset[int],
     frame is kept for the parser (which counts it if it is bad)."""
     out = []
     i, n = 0, len(data)
+    run = 0                      # start of the current run of kept frames (sliced once per run)
     while i < n:
         stx = data[i]
         if stx == 0xFD and i + 10 <= n:
             flen = 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
             mid = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
-            sq, src, comp = data[i + 4], data[i + 5], data[i + 6]
+            src, h = data[i + 5], 4          # h: offset of the sequence number, the component follows it
         elif stx == 0xFE and i + 6 <= n:
             flen = 8 + data[i + 1]
-            mid, sq, src, comp = data[i + 5], data[i + 2], data[i + 3], data[i + 4]
+            mid, src, h = data[i + 5], data[i + 3], 2
         else:
-            return data if i == 0 else b"".join(out) + data[i:]
+            break
         if i + flen > n:
-            return b"".join(out) + data[i:]
-        if seq is not None and (src, comp) == own:
-            seq(sq)
-        if (only_ids is None or mid in only_ids) and (mid not in skip_ids or src in keep_src):
-            out.append(data[i:i + flen])
+            break
+        if seq is not None and src == own[0] and data[i + h + 2] == own[1]:
+            seq(data[i + h])
+        if (only_ids is not None and mid not in only_ids) or (mid in skip_ids and src not in keep_src):
+            if run < i:
+                out.append(data[run:i])
+            run = i + flen
         i += flen
-    if len(out) == 1:
-        return out[0]
-    return b"".join(out)
+    if run == 0:
+        return data
+    if run < n:
+        out.append(data[run:])
+    return out[0] if len(out) == 1 else b"".join(out)
 
 
 # the messages the node acts on; the rest (ATTITUDE, SYS_STATUS, ...) is dropped before decoding
@@ -183,8 +192,13 @@ class UdpServerLink(Link):
                                st.note_seq)
             if not data:
                 return
+        msgs = []
+        parser = self._parser   # signed links: pymavlink verifies every frame; a partial frame held: its turn
+        if parser.signing.secret_key is None and not parser.buf_len():
+            msgs, data = mavlink_wire.decode_frames(data)
         try:
-            msgs = self._parser.parse_buffer(data)
+            if data:
+                msgs += self._parser.parse_buffer(data) or []
         except Exception:               # robust parsing should not raise; never let it kill the loop
             st.rx_bad += 1
             self._parser = make_mav(self.sysid, self.mav.srcComponent)

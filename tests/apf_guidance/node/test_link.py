@@ -83,3 +83,68 @@ def test_only_ids_drops_unused_messages_before_decoding_and_counts_sequence_gaps
     for q in seqs:
         st.note_seq(q)
     assert st.rx_lost == 3
+
+
+def _datagrams():
+    """Good frames, and good frames next to a bad CRC, a truncated frame, MAVLink 1, a signed frame, junk."""
+    mav = make_mav(3, 1)
+    lpn = mav.local_position_ned_encode(1000, 1.0, 2.0, -3.0, 0.5, 0.0, 0.0).pack(mav)
+    hb = mav.heartbeat_encode(2, 12, 129, 6 << 16, 4).pack(mav)
+    bad = bytearray(lpn)
+    bad[-1] ^= 0xFF
+    signer = make_mav(3, 1)
+    signer.signing.secret_key, signer.signing.sign_outgoing = bytes(range(32)), True
+    signed = signer.local_position_ned_encode(1020, 1.0, 2.0, -3.0, 0.5, 0.0, 0.0).pack(signer)
+    v1 = mav.heartbeat_encode(2, 12, 0, 0, 3).pack(mav, force_mavlink1=True)
+    return [lpn, hb + lpn, bytes(bad), lpn + bytes(bad) + hb, lpn[:11], hb + lpn[:20], v1, lpn + v1, signed,
+            hb + signed, b"\xfd\xff\x00", b"\x00garbage\xfd\x01", b"", lpn + b"\xfd" + lpn]
+
+
+def _received(link: UdpServerLink, datagrams: list[bytes]) -> tuple[list, int]:
+    got = []
+    link._on_message = lambda m, wall, addr: got.append((m.get_type(), m.to_dict(), m.get_seq()))
+    for d in datagrams:
+        link._on_datagram(d, ("127.0.0.1", 1))
+    return got, link.stats.rx_bad
+
+
+def test_fast_decode_gives_what_pymavlink_gives_and_counts_the_same_bad_frames():
+    link = UdpServerLink(3, 191, "127.0.0.1", 0)
+    link.only_ids = None                                  # no header filter: compare the decoding alone
+    got, bad = _received(link, _datagrams())
+    ref = make_mav(3, 191)                                # the link before the fast path: pymavlink alone
+    want, want_bad = [], 0
+    for d in _datagrams():
+        for m in ref.parse_buffer(d) or []:
+            if m.get_msgId() < 0:
+                want_bad += 1
+            else:
+                want.append((m.get_type(), m.to_dict(), m.get_seq()))
+    assert got == want and bad == want_bad >= 4
+    assert sum(1 for g in got if g[0] == "LOCAL_POSITION_NED") >= 6
+
+
+def test_a_link_with_a_key_verifies_every_frame_with_pymavlink():
+    link = UdpServerLink(3, 191, "127.0.0.1", 0)
+    link._parser.signing.secret_key = bytes(32)           # not the signer's key, unsigned refused
+    link._parser.signing.allow_unsigned_callback = lambda mav, msgid: False
+    got, bad = _received(link, _datagrams())
+    assert got == [] and bad > 0
+
+
+def test_random_bytes_never_crash_the_link():
+    import random
+
+    rng = random.Random(7)
+    link = UdpServerLink(3, 191, "127.0.0.1", 0)
+    base = b"".join(_datagrams())
+    got = []
+    link._on_message = lambda m, wall, addr: got.append(m)
+    for _ in range(3000):
+        k = rng.randrange(len(base))
+        d = bytearray(base[k:k + rng.randint(1, 120)])
+        if d:
+            d[rng.randrange(len(d))] = rng.randrange(256)
+        link._on_datagram(bytes(d), ("127.0.0.1", 1))
+    assert link.stats.rx_datagrams == 3000 and link.stats.rx_bad > 0
+    assert all(m.get_msgId() >= 0 for m in got)
