@@ -232,6 +232,7 @@ class UdpServerLink(Link):
             return
         self.stats.tx_messages += 1
         self.stats.tx_bytes += len(buf)
+        self.mav.seq = (self.mav.seq + 1) % 256     # msg.pack does not advance it (pymavlink's send does)
 
     def close(self) -> None:
         if self._sock is not None:
@@ -293,6 +294,7 @@ class MavutilLink(Link):
             return
         self.stats.tx_messages += 1
         self.stats.tx_bytes += len(buf)
+        self.mav.seq = (self.mav.seq + 1) % 256     # msg.pack does not advance it (pymavlink's send does)
 
     def close(self) -> None:
         self._stop.set()

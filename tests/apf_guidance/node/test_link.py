@@ -148,3 +148,22 @@ def test_random_bytes_never_crash_the_link():
         link._on_datagram(bytes(d), ("127.0.0.1", 1))
     assert link.stats.rx_datagrams == 3000 and link.stats.rx_bad > 0
     assert all(m.get_msgId() >= 0 for m in got)
+
+
+async def test_sent_frames_carry_consecutive_sequence_numbers():
+    port = _free_port()
+    link = UdpServerLink(3, 191, "127.0.0.1", port)
+    await link.start(lambda m, wall, addr: None)
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(2.0)
+    try:
+        seqs = []
+        for _ in range(3):          # 100 at a time: a socket's receive buffer holds ~200 small datagrams
+            for _ in range(100):
+                link.send_to(link.mav.heartbeat_encode(18, 8, 0, 0, 4), rx.getsockname())
+            seqs += [make_mav(255, 0).parse_buffer(rx.recv(100))[0].get_seq() for _ in range(100)]
+        assert seqs == [k % 256 for k in range(300)]
+    finally:
+        link.close()
+        rx.close()
