@@ -75,6 +75,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--node-arg", action="append", default=[], help="extra argument for every node (repeatable)")
     ap.add_argument("--emulator-arg", action="append", default=[], help="extra argument for the emulator")
     ap.add_argument("--no-arm", action="store_true", help="do not pass --arm to the nodes (they will wait for a pilot)")
+    ap.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
+                    help="MAVLink 2 signing: the emulator and every node use this key file (32 bytes, 64 hex digits "
+                         "or a passphrase); unsigned commands and setpoints are refused. A ground station beside "
+                         "the cluster needs the same key (MAVProxy: signing key PASSPHRASE)")
     ap.add_argument("--live", nargs="?", type=int, const=8765, default=None, metavar="WSPORT",
                     help="also run the live 3-D view (python3 -m apf_guidance.live, docs/live.md) on the cluster's "
                          "ground-station traffic; open ws://127.0.0.1:WSPORT in Foxglove (default port 8765)")
@@ -366,6 +370,17 @@ def read_stats(path: Path | None) -> tuple[object, str]:
         return f"{type(err).__name__}: {err}", ""
 
 
+def read_node_stats(out: Path) -> dict[int, dict[str, float]]:
+    """Each node's final ``node N stats ...`` line from the run folder's node logs (the last one per sysid)."""
+    found: dict[int, dict[str, float]] = {}
+    for log in sorted(out.glob("node*.log")):
+        for ln in log.read_text(errors="replace").splitlines():
+            got = run_report.parse_node_stats(ln)
+            if got is not None and got[1]:
+                found[got[0]] = got[1]
+    return found
+
+
 def free_udp_port() -> int:
     """A UDP port on 127.0.0.1 that the OS says is free now."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
@@ -410,6 +425,16 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as err:
         print(f"spawn_cluster.py: --gcs-out {err}", file=sys.stderr)
         return 2
+    key = None
+    if args.signing_key is not None:
+        from apf_guidance.node.signing import LinkSigning, SigningKeyError, load_signing_key
+
+        try:
+            key = load_signing_key(args.signing_key)
+        except SigningKeyError as err:
+            print(f"spawn_cluster.py: --signing-key: {err}", file=sys.stderr)
+            return 2
+        args.signing_key = args.signing_key.resolve()     # the children run in the repository folder
     os.environ.setdefault("MAVLINK20", "1")
     out, note = new_run_folder(args.out, REPO / "runs", f"cluster-{sc.name}-{args.flavor}",
                                time.strftime("%Y%m%d-%H%M%S"))
@@ -428,11 +453,14 @@ def main(argv: list[str] | None = None) -> int:
                     f"udpin:127.0.0.1:{live_port}", "--port", str(args.live)]
     relay = GcsRelay(gcs_addrs)
     progress = Progress(sc, relay.send_to_cluster)
+    signing_arg = [] if key is None else ["--signing-key", str(args.signing_key)]
+    if key is not None:                 # the progress view's position requests are signed too
+        LinkSigning(key).attach(progress.mav)
     emu_cmd = [py, "-m", "sim_autopilot", "--scenario", str(sc.source), "--flavor", args.flavor,
                "--speedup", str(args.speedup), "--base-port", str(args.base_port), "--gcs-port", str(relay.port),
                "--origins", args.origins, "--log", str(out / "emulator.mcap"), "--duration", str(timeout_sim + 30),
-               *(["--stats-file", str(stats_path)] if stats_path else []), *args.emulator_arg]
-    node_common = ["--base-port", str(args.base_port), "--config", str(sc.source), *args.node_arg]
+               *(["--stats-file", str(stats_path)] if stats_path else []), *signing_arg, *args.emulator_arg]
+    node_common = ["--base-port", str(args.base_port), "--config", str(sc.source), *signing_arg, *args.node_arg]
     if not args.no_arm:
         node_common.append("--arm")
     status = 1
@@ -539,6 +567,9 @@ def report(out: Path, sc, args, progress: Progress, interrupted: int | None, sta
         status_lines = [ln for ln in emu_log.splitlines() if ln.startswith("sim_autopilot t=")]
         rt = run_report.realtime_from_status_line(status_lines[-1] if status_lines else None, args.speedup) or rt
     print(rt.line)
+    pace = run_report.nodes_verdict(read_node_stats(out), args.speedup)
+    print(pace.line)
+    rt = run_report.combined(rt, pace)
     ok: bool | None
     try:
         s, no_goal = summarize_run(out, sc)
