@@ -103,10 +103,13 @@ def run_once(tree: Path, n: int, scenario: Path, out: Path, speedup: float, time
     pids: dict[str, int] = {}
     while proc.poll() is None:
         pids.update({k: v for k, v in _children(proc.pid).items() if k not in pids})
+        alive = "emulator" in pids and _cpu_s(pids["emulator"]) is not None
         for role, pid in (*pids.items(), ("spawn_cluster", proc.pid)):
             c = _cpu_s(pid)
-            if c is not None:
-                cpu[role] = c          # the last value read before the process ended
+            # the last value read before the process ended; spawn_cluster's only while the run flies (its
+            # summary at the end reads every log and is not part of the real-time loop)
+            if c is not None and (role != "spawn_cluster" or alive):
+                cpu[role] = c
         time.sleep(0.5)
     text = proc.stdout.read()
     stats_path = out / "emulator_stats.json"
