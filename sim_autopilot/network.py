@@ -18,6 +18,8 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from apf_guidance import mavlink_wire
+
 # one key-file reader and signing clock for the emulator and the guidance node (the node never imports the
 # emulator; the emulator already builds on apf_guidance)
 from apf_guidance.node.signing import load_signing_key, signing_now  # noqa: F401 - re-exported
@@ -60,11 +62,15 @@ def new_encoder(sysid: int, compid: int = 1, key: bytes | None = None, link_id: 
 
 
 def pack(enc: mavlink.MAVLink, msg: mavlink.MAVLink_message) -> bytes:
+    """``msg`` framed by ``enc`` (its sequence number then advances); unsigned frames by struct + a C CRC
+    (apf_guidance/mavlink_wire.py, byte for byte pymavlink's), signed ones by pymavlink."""
     if enc.signing.sign_outgoing:       # at least the clock, as a GPS-timed ArduPilot: a node (re)started
         now = signing_now()             # later than a minute after this encoder accepts it as a new stream
         if now > enc.signing.timestamp:
             enc.signing.timestamp = now
-    data = msg.pack(enc)
+        data = msg.pack(enc)
+    else:
+        data = mavlink_wire.pack(msg, enc.seq, enc.srcSystem, enc.srcComponent) or msg.pack(enc)
     enc.seq = (enc.seq + 1) % 256
     return data
 
@@ -81,7 +87,13 @@ class Decoder:
             self.mav.signing.allow_unsigned_callback = lambda _mav, msg_id: msg_id in UNSIGNED_OK
 
     def decode(self, data: bytes) -> tuple[list, int]:
-        """(accepted messages, number of packets dropped) for one datagram."""
+        """(accepted messages, number of packets dropped) for one datagram. Without a key, its unsigned
+        MAVLink 2 frames are decoded from the raw bytes (mavlink_wire, exactly pymavlink's result); a datagram
+        with anything else in it goes through pymavlink whole, which counts what it drops."""
+        if self.mav.signing.secret_key is None:
+            fast, rest = mavlink_wire.decode_frames(data)
+            if not rest:
+                return fast, 0
         mav = self.mav
         mav.buf = bytearray()
         mav.buf_index = 0
