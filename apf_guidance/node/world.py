@@ -55,6 +55,7 @@ class AutopilotClock:
         self._hist: deque[tuple[float, float]] = deque()   # (wall, boot): each bucket's least-delayed sample
         self._bucket_start = -math.inf
         self._startup_bucket = True
+        self._first: tuple[float, float] | None = None   # (wall, boot) of the first sample since (re)boot
 
     def _offset(self, wall_s: float, boot_s: float) -> float:
         return wall_s - boot_s / self.rate
@@ -66,6 +67,9 @@ class AutopilotClock:
             self._hist.clear()
             self._bucket_start = -math.inf
             self._startup_bucket = True
+            self._first = None
+        if self.boot_s is None or self._first is None:
+            self._first = (wall_s, boot_s)
         self.boot_s, self.wall_s = boot_s, wall_s
         o = self._offset(wall_s, boot_s)
         while self._win and self._offset(*self._win[-1]) >= o:
@@ -85,8 +89,12 @@ class AutopilotClock:
             self._startup_bucket = False
         while len(self._hist) > 2 and self._hist[0][0] < wall_s - self.RATE_BASELINE_S:
             self._hist.popleft()
-        # the newest end is the last complete bucket: the current one's best may still be a late sample
-        (w0, b0), (w1, b1) = self._hist[0], self._hist[-2] if len(self._hist) >= 3 else self._hist[-1]
+        # the newest end is the last complete bucket: the current one's best may still be a late sample;
+        # until there are buckets, the first sample to the window's best (a rough rate, not yet settled)
+        if len(self._hist) >= 3:
+            (w0, b0), (w1, b1) = self._hist[0], self._hist[-2]
+        else:
+            (w0, b0), (w1, b1) = self._first, self._win[0]
         if w1 - w0 >= 0.2:
             r = (b1 - b0) / (w1 - w0)
             if 0.01 < r < 1000.0:

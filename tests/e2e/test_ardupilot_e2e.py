@@ -51,7 +51,7 @@ def test_one_vehicle_arrives_and_holds_without_overshooting_v_max(tmp_path, stre
     assert res["final_err_m"] < 0.3 and res["settle_0.3m_s"] < 30.0, res
 
 
-@STREAMS
+@pytest.mark.parametrize("streams", ["firmware"])   # the stop is the autopilot's failsafe: the streams do not change it
 def test_killed_node_leaves_the_vehicle_stopping_within_the_stated_bound(tmp_path, procs, gcs_factory, streams):
     base = free_base_port(4)
     cfg = CONFIGS / "one_step.yaml"
