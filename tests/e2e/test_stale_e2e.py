@@ -55,6 +55,7 @@ def _wait(emu: Emulator, pred, timeout_s: float, what: str, sample=None) -> None
             emu.stepped.wait(0.5)
 
 
+@pytest.mark.extended   # the namespaced partition flight (test_vehicle_network.py) checks the hold and rejoin in the default run
 def test_a_cut_off_vehicle_and_its_near_neighbour_hold_the_far_ones_fly_on(tmp_path):
     sc = load_scenario(str(CONFIG))
     base = _base(max(sc.sysids))

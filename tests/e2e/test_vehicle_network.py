@@ -132,6 +132,7 @@ def _radio_numbers(text: str) -> tuple[float, float, float, float]:
     return float(m.group(1)), float(m.group(2)), float(m.group(3)), float(m.group(5))
 
 
+@pytest.mark.extended   # the namespaced flight below flies the same routers (tools/mavlink_router.py), one a vehicle
 def test_formation_change_through_a_router_per_vehicle_on_loopback(tmp_path):
     rc, text = _finished(Run(tmp_path / "run", "--router"), None)
     assert "one tools/mavlink_router.py per vehicle" in text or "mavlink-routerd" in text
