@@ -28,9 +28,7 @@ from __future__ import annotations
 import argparse
 import configparser
 import json
-import os
 import selectors
-import signal
 import socket
 import sys
 import time
@@ -40,6 +38,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from mavlink_frames import NO_TARGET, frames  # noqa: E402
+from relay_process import serve, write_json  # noqa: E402
 
 FILTER_KEYS = tuple(f"{verb}{what}{way}" for way in ("Out", "In") for verb in ("Allow", "Block")
                     for what in ("MsgId", "SrcSys", "SrcComp"))
@@ -248,13 +247,6 @@ class Router:
             e.sock.close()
 
 
-def write_json(path: Path, obj) -> None:
-    """Atomically (a reader never sees half a file)."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}")
-    tmp.write_text(json.dumps(obj, indent=1, sort_keys=True), encoding="utf-8")
-    os.replace(tmp, path)
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("-c", "--conf", required=True, type=Path, help="mavlink-router configuration (INI)")
@@ -268,18 +260,10 @@ def main(argv: list[str] | None = None) -> int:
     except ConfError as err:
         print(f"mavlink_router.py: {err}", file=sys.stderr)
         return 2
-    stopping = []
-    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-        signal.signal(sig, lambda s, _f: stopping.append(s))
     names = ", ".join(f"{e.conf.name} ({'server' if e.conf.server else 'to'} {e.conf.host}:{e.conf.port})"
                       for e in router.endpoints)
-    print(f"mavlink_router.py: routing {names}", file=sys.stderr, flush=True)
-    try:
-        router.run(lambda: bool(stopping), a.stats_file)
-    finally:
-        router.close()
-        print(f"mavlink_router.py: {json.dumps(router.stats(), sort_keys=True)}", file=sys.stderr, flush=True)
-    return 0
+    return serve("mavlink_router.py", router, a.stats_file, f"routing {names}",
+                 lambda: json.dumps(router.stats(), sort_keys=True))
 
 
 if __name__ == "__main__":

@@ -24,7 +24,6 @@ import json
 import random
 import re
 import selectors
-import signal
 import socket
 import statistics
 import sys
@@ -35,7 +34,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from mavlink_frames import MSG_GLOBAL_POSITION_INT, STX_V1, STX_V2, first_sysid  # noqa: E402
-from mavlink_router import write_json  # noqa: E402
+from relay_process import serve, write_json  # noqa: E402
 
 MAX_DELAYS_KEPT = 200_000
 
@@ -247,17 +246,10 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as err:
         print(f"mesh_radio.py: cannot bind {a.listen} ({err.strerror})", file=sys.stderr)
         return 2
-    stopping = []
-    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-        signal.signal(sig, lambda s, _f: stopping.append(s))
-    print(f"mesh_radio.py: {len(vehicles)} vehicles, loss {imp.loss:g}, delay {a.delay_ms:g} +- {a.jitter_ms:g} ms, "
-          f"partitions {a.partition or 'none'}, seed {a.seed}", file=sys.stderr, flush=True)
-    try:
-        radio.run(lambda: bool(stopping), a.stats_file)
-    finally:
-        radio.close()
-        print(f"mesh_radio.py: {json.dumps(radio.stats()['counts'], sort_keys=True)}", file=sys.stderr, flush=True)
-    return 0
+    return serve("mesh_radio.py", radio, a.stats_file,
+                 f"{len(vehicles)} vehicles, loss {imp.loss:g}, delay {a.delay_ms:g} +- {a.jitter_ms:g} ms, "
+                 f"partitions {a.partition or 'none'}, seed {a.seed}",
+                 lambda: json.dumps(radio.stats()["counts"], sort_keys=True))
 
 
 if __name__ == "__main__":

@@ -14,15 +14,15 @@ given). It runs in the flight controllers' namespace, where both FC_SIDE and OWN
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import selectors
-import signal
 import socket
 import sys
 import time
 from collections import Counter
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from relay_process import serve, write_json  # noqa: E402
 
 
 def _addr(text: str) -> tuple[str, int]:
@@ -87,16 +87,14 @@ class SerialLinks:
                     self.pump(key.fileobj)
                 if stats_file is not None and time.monotonic() >= next_stats:
                     next_stats += 1.0
-                    self.write(stats_file)
+                    write_json(stats_file, self.stats())
         finally:
             sel.close()
             if stats_file is not None:
-                self.write(stats_file)
+                write_json(stats_file, self.stats())
 
-    def write(self, path: Path) -> None:
-        tmp = path.with_name(f".{path.name}.{os.getpid()}")
-        tmp.write_text(json.dumps(dict(self.counts) | {"cpu_s": time.process_time()}), encoding="utf-8")
-        os.replace(tmp, path)
+    def stats(self) -> dict:
+        return dict(self.counts) | {"cpu_s": time.process_time()}
 
     def close(self) -> None:
         for s in self.socks:
@@ -116,16 +114,7 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, OSError) as err:
         print(f"serial_link.py: {err}", file=sys.stderr)
         return 2
-    stopping = []
-    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-        signal.signal(sig, lambda s, _f: stopping.append(s))
-    print(f"serial_link.py: {len(links)} link(s) up", file=sys.stderr, flush=True)
-    try:
-        sl.run(lambda: bool(stopping), a.stats_file)
-    finally:
-        sl.close()
-        print(f"serial_link.py: {dict(sl.counts)}", file=sys.stderr, flush=True)
-    return 0
+    return serve("serial_link.py", sl, a.stats_file, f"{len(links)} link(s) up", lambda: str(dict(sl.counts)))
 
 
 if __name__ == "__main__":

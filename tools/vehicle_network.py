@@ -31,6 +31,7 @@ import re
 import shutil
 import subprocess
 import sys
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -240,7 +241,7 @@ def enter_netns(name: str):
         finally:
             os.close(fd)
 
-    home = os.open(f"/proc/self/task/{threading_native_id()}/ns/net", os.O_RDONLY)
+    home = os.open(f"/proc/self/task/{threading.get_native_id()}/ns/net", os.O_RDONLY)
     try:
         _setns(f"/var/run/netns/{name}")
     except BaseException:
@@ -255,12 +256,6 @@ def enter_netns(name: str):
             os.close(home)
 
     return back
-
-
-def threading_native_id() -> int:
-    import threading
-
-    return threading.get_native_id()
 
 
 @dataclass(frozen=True)

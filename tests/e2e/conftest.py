@@ -178,5 +178,6 @@ def skip_if_not_real_time(rc: int, text: str) -> None:
     if rc == NOT_REAL_TIME:
         verdict = [ln for ln in text.splitlines() if "not real time" in ln.lower()]
         assert verdict, text[-3000:]
-        pytest.skip(f"run was not real time on this machine: {verdict[-1].strip()}")
+        pace = [ln.strip() for ln in text.splitlines() if ln.startswith(("emulator lag", "nodes' pace"))]
+        pytest.skip(" | ".join([f"run was not real time on this machine: {verdict[-1].strip()}", *pace]))
 

@@ -23,6 +23,8 @@ import pytest
 
 from sim_autopilot.testing import free_base_port
 
+from .conftest import skip_if_not_real_time
+
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO / "tools"))
 import vehicle_network as vn  # noqa: E402
@@ -118,9 +120,7 @@ def _finished(run: Run, prefix: str | None) -> tuple[int, str]:
 
 def _verdict(rc: int, text: str) -> None:
     """Real time (else skip: the flight's numbers say nothing), then every vehicle arrived, 0 collisions."""
-    if rc == 3:
-        pytest.skip(" | ".join(ln for ln in text.splitlines()
-                               if ln.startswith(("not real time", "emulator lag", "nodes' pace"))) or "not real time")
+    skip_if_not_real_time(rc, text)
     assert rc == 0, text[-4000:]
     assert "truth: 0 collisions" in text and "arrived 6/6" in text, text[-4000:]
 
