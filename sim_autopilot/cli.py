@@ -14,6 +14,16 @@ from . import flavours
 from .config import EmulatorConfig, EmulatorConfigError, build_config
 
 
+def _sysid_list(text: str) -> tuple[int, ...]:
+    try:
+        ids = tuple(int(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected sysids separated by commas, e.g. 1,2 (got {text!r})") from None
+    if not ids or any(not 1 <= s <= 255 for s in ids):
+        raise argparse.ArgumentTypeError(f"sysids are 1..255 (got {text!r})")
+    return ids
+
+
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     d = EmulatorConfig()
     p = argparse.ArgumentParser(prog="sim-autopilot", description=(
@@ -43,6 +53,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--relay-range", dest="relay_range_m", type=float, help="radio range in m (default unlimited)")
     p.add_argument("--no-relay-batch", dest="relay_batch", action="store_const", const=False,
                    help="one relayed message per datagram instead of packing up to 1400 bytes")
+    p.add_argument("--relay-listeners", dest="relay_listeners", type=_sysid_list, metavar="S,S,...",
+                   help="only these vehicles' guidance links hear the relay (default: every vehicle's)")
     p.add_argument("--threat-rate", dest="threat_rate_hz", type=float, help="ADSB_VEHICLE Hz per threat (default 5)")
     p.add_argument("--a-max", dest="a_max_mps2", type=float, help="vehicle acceleration limit (default: scenario)")
     p.add_argument("--v-max", dest="v_max_mps", type=float, help="vehicle speed limit (default: scenario)")

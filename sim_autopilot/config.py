@@ -50,6 +50,10 @@ class EmulatorConfig(BaseModel):
     relay_rate_hz: NonNeg = 10.0  # neighbours' GLOBAL_POSITION_INT on each guidance link
     relay_range_m: Pos | None = None  # radio range; None: unlimited
     relay_batch: bool = True  # pack a tick's relayed messages into one datagram per link
+    # the guidance links that hear the relay (sysids); None: every vehicle's. One process flying many nodes
+    # shares one swarm picture fed by two links (apf_guidance/node/world.py swarm_roles), so spawn_cluster
+    # --single-process relays to those two only instead of sending the same traffic 100 times over
+    relay_listeners: tuple[int, ...] | None = None
     threat_rate_hz: NonNeg = 5.0  # ADSB_VEHICLE per threat on every link
     a_max_mps2: Pos | None = None  # vehicle limits; default: the scenario's params
     v_max_mps: Pos | None = None

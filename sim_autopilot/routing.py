@@ -71,12 +71,12 @@ class Router:
         packets = [pack(v.enc_relay, telemetry.global_position_int(emu, v))
                    if v.streams[PEER_GUIDANCE].get(gpi, 0) > 0 and v.sysid not in self.muted
                    else None for v in emu.vehicles]
-        rng = emu.cfg.relay_range_m
+        rng, listeners = emu.cfg.relay_range_m, emu.cfg.relay_listeners
         if rng is not None:
             d = np.linalg.norm(emu.pos[:, None, :] - emu.pos[None, :, :], axis=2)
             reach = d <= rng
         for v in emu.vehicles:
-            if v.endpoint is None or v.sysid in self.muted:
+            if v.endpoint is None or v.sysid in self.muted or (listeners is not None and v.sysid not in listeners):
                 continue
             addr = v.peers[PEER_GUIDANCE]
             if rng is None:

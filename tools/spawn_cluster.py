@@ -205,9 +205,10 @@ class Progress:
         from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
         from apf_guidance.frames import GeoOrigin, geodetic_to_ned
+        from apf_guidance.mavlink_wire import decode_frames
         from apf_guidance.node.link import skip_frames
 
-        self._to_ned, self._skip = geodetic_to_ned, skip_frames
+        self._to_ned, self._skip, self._decode = geodetic_to_ned, skip_frames, decode_frames
 
         self.sc = scenario
         self.send = send                      # (bytes, addr) -> None, towards a vehicle
@@ -239,7 +240,12 @@ class Progress:
         data = self._skip(data, frozenset(), frozenset(), PROGRESS_MSG_IDS)
         if not data:
             return
-        for m in self.mav.parse_buffer(data) or []:
+        msgs: list = []
+        if self.mav.signing.secret_key is None and not self.mav.buf_len():
+            msgs, data = self._decode(data)     # unsigned MAVLink 2 without pymavlink's byte parser
+        if data:
+            msgs += self.mav.parse_buffer(data) or []
+        for m in msgs:
             mid = m.get_msgId()
             if mid == 33:
                 sid = m.get_srcSystem()
@@ -271,9 +277,12 @@ class Progress:
     def arrived(self) -> int:
         import numpy as np
 
-        tol = self.sc.arrival_tolerance_m
-        return sum(1 for k, s in enumerate(self.sc.sysids)
-                   if s in self.pos and np.linalg.norm(self.pos[s] - self.final[k]) < tol)
+        rows = [k for k, s in enumerate(self.sc.sysids) if s in self.pos]
+        if not rows:
+            return 0
+        p = np.array([self.pos[self.sc.sysids[k]] for k in rows])
+        d = np.linalg.norm(p - np.asarray(self.final)[rows], axis=1)
+        return int(np.count_nonzero(d < self.sc.arrival_tolerance_m))
 
     def done(self, hold_s: float) -> bool:
         if self.arrived() == self.sc.n:
@@ -640,7 +649,11 @@ def _fly(args, sc, out, py, kids, gcs_addrs, stats_path, timeout_sim, tty, netpl
                "--speedup", str(args.speedup), "--base-port", str(args.base_port), "--gcs-port", str(relay.port),
                "--origins", args.origins, "--log", str(out / "emulator.mcap"), "--duration", str(timeout_sim + 30),
                *(["--stats-file", str(stats_path)] if stats_path else []), *signing_arg,
-               *(["--relay-rate", "0"] if netplan is not None else []), *args.emulator_arg]
+               *(["--relay-rate", "0"] if netplan is not None else []),
+               # the many-node process decodes the swarm on its first two links only (node.world.swarm_roles):
+               # the relay goes there, not 100 times over to links that would drop it
+               *(["--relay-listeners", ",".join(map(str, sc.sysids[:2]))]
+                 if args.single_process and netplan is None and sc.n > 2 else []), *args.emulator_arg]
     # behind routers on loopback, node S listens on BASE+2000+S (BASE+S is its router's flight-controller side)
     node_base = args.base_port + 2000 if netplan is not None else args.base_port
     node_common = ["--base-port", str(node_base), "--config", str(sc.source), *signing_arg, *args.node_arg]
@@ -698,8 +711,13 @@ def _fly(args, sc, out, py, kids, gcs_addrs, stats_path, timeout_sim, tty, netpl
         last_print = time.monotonic()
         all_seen = False
         live_gone = False
+        last_eval = -math.inf
         while True:
             relay.poll(0.05, progress.feed)
+            now = time.monotonic()
+            if now - last_eval < 0.05:      # the checks below at 20 Hz, not once per datagram
+                continue
+            last_eval = now
             progress.update()
             if "live" in kids.procs and kids.procs["live"].poll() is not None and not live_gone:
                 live_gone = True    # a viewer that died never stops the flight

@@ -254,9 +254,14 @@ class UdpServerLink(Link):
         if addr is None or self._sock is None:
             self.stats.tx_no_peer += 1
             return
+        mav = self.mav
+        buf = None
         if self.signing is not None:
             self.signing.before_send()
-        buf = msg.pack(self.mav)
+        elif mav.protocol_marker == mavlink_wire.STX_V2:   # struct and a C CRC, not pymavlink's packer: same bytes
+            buf = mavlink_wire.pack(msg, mav.seq, mav.srcSystem, mav.srcComponent)
+        if buf is None:
+            buf = msg.pack(mav)
         try:
             self._sock.sendto(buf, addr)
         except OSError:              # including a full send buffer (BlockingIOError): dropped, counted

@@ -10,7 +10,7 @@ import time
 import pytest
 from pymavlink import mavutil
 
-from sim_autopilot.testing import sim_steps
+from sim_autopilot.testing import free_base_port, sim_steps
 
 M = mavutil.mavlink
 NODE_COMPID = 191
@@ -106,3 +106,51 @@ def test_px4_forwards_nothing_with_mav_1_forward_off(make_emulator, clients):
         assert "DEBUG_VECT" in _from_nodes(gcs, (1,), 3.0, {"DEBUG_VECT"})[1]
     finally:
         node.close()
+
+
+def test_relay_listeners_get_the_relay_and_the_other_links_do_not(make_emulator):
+    """``relay_listeners``: only those vehicles' guidance links carry the neighbours' GLOBAL_POSITION_INT
+    (spawn_cluster --single-process: the two links that feed the process's shared swarm picture); every
+    link still carries its own vehicle's telemetry."""
+    import socket
+
+    from pymavlink.dialects.v20 import ardupilotmega as mav2
+
+    socks = {}
+    for _ in range(20):                 # the four node ports must be free together
+        base = free_base_port(6)
+        try:
+            for s in (1, 2, 3, 4):
+                sk = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                sk.bind(("127.0.0.1", base + s))
+                sk.setblocking(False)
+                socks[s] = sk
+            break
+        except OSError:
+            for sk in socks.values():
+                sk.close()
+            socks = {}
+    assert socks, "no four free ports in a row"
+    emu, _ = make_emulator(n=4, base=base, relay_listeners=(1, 2), relay_rate_hz=10)
+    try:
+        heard: dict[int, set[int]] = {s: set() for s in socks}
+        own: dict[int, int] = {s: 0 for s in socks}
+        parsers = {s: mav2.MAVLink(None, 255, 0) for s in socks}
+        for _ in range(10):
+            sim_steps(emu, 40)          # 0.2 simulated s: two relays
+            for s, sk in socks.items():
+                while True:
+                    try:
+                        data = sk.recv(65536)
+                    except BlockingIOError:
+                        break
+                    for m in parsers[s].parse_buffer(data) or []:
+                        if m.get_type() == "GLOBAL_POSITION_INT" and m.get_srcSystem() != s:
+                            heard[s].add(m.get_srcSystem())
+                        elif m.get_type() == "LOCAL_POSITION_NED" and m.get_srcSystem() == s:
+                            own[s] += 1
+        assert heard == {1: {2, 3, 4}, 2: {1, 3, 4}, 3: set(), 4: set()}
+        assert all(n > 10 for n in own.values()), own
+    finally:
+        for sk in socks.values():
+            sk.close()

@@ -167,3 +167,30 @@ async def test_sent_frames_carry_consecutive_sequence_numbers():
     finally:
         link.close()
         rx.close()
+
+
+async def test_sent_frames_are_byte_for_byte_what_pymavlink_packs():
+    """The link packs unsigned MAVLink 2 with mavlink_wire (struct + C CRC): the same bytes as pymavlink's
+    ``msg.pack`` with the same sequence number, for the messages the node sends most."""
+    port = _free_port()
+    link = UdpServerLink(7, 191, "127.0.0.1", port)
+    await link.start(lambda m, wall, addr: None)
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(2.0)
+    ref = make_mav(7, 191)
+    msgs = [lambda m: m.set_position_target_local_ned_encode(1234, 7, 1, 1, 0x0C38, 0.5, -1.25, -4.0, 1.5, 0.0,
+                                                                -0.25, 0.0, 0.0, 0.0, 0.0, 0.0),
+            lambda m: m.debug_vect_encode(b"APF_REP", 99, 0.125, -3.5, 0.0),
+            lambda m: m.heartbeat_encode(18, 8, 0, 0, 4),
+            lambda m: m.statustext_encode(6, b"stale: own state 80 ms old")]
+    try:
+        for k, make in enumerate(msgs * 2):
+            ref.seq = link.mav.seq
+            want = make(ref).pack(ref)
+            link.send_to(make(link.mav), rx.getsockname())
+            assert rx.recv(300) == want, k
+        assert link.mav.seq == len(msgs) * 2
+    finally:
+        link.close()
+        rx.close()

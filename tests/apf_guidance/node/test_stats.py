@@ -29,3 +29,13 @@ def test_summary_and_line():
     assert (fields["neighbours_stale"], fields["stale_holds"], fields["hold_stale_s"]) == ("0", "0", "0.0")
     st.neighbours_stale, st.stale_holds, st.hold_stale_s = 1, 2, 5.26
     assert st.line(3).endswith(" neighbours_stale=1 stale_holds=2 hold_stale_s=5.3")
+
+
+def test_percentiles_are_numpys_linear_interpolation():
+    from apf_guidance.node.stats import percentiles
+
+    rng = np.random.default_rng(7)
+    for n in (1, 2, 3, 10, 101, 4096):
+        a = rng.exponential(size=n)
+        got = percentiles(a, (0.0, 50.0, 99.0, 100.0))
+        assert np.allclose(got, np.percentile(a, (0, 50, 99, 100)), rtol=0, atol=1e-12), n
