@@ -126,28 +126,39 @@ class SwarmFrame:
 
     def __init__(self, home: GeoOrigin) -> None:
         self.home = home
-        self._affine: dict[GeoOrigin, tuple[np.ndarray, np.ndarray]] = {}
+        self._affine: dict[GeoOrigin, tuple[np.ndarray, np.ndarray] | None] = {}
+        self._last: tuple[GeoOrigin | None, tuple[np.ndarray, np.ndarray] | None] = (None, None)
 
-    def _affine_of(self, origin: GeoOrigin) -> tuple[np.ndarray, np.ndarray]:
-        aff = self._affine.get(origin)
-        if aff is None:
-            if origin == self.home:
-                aff = (np.zeros(3), np.eye(3))
-            else:
+    def _affine_of(self, origin: GeoOrigin) -> tuple[np.ndarray, np.ndarray] | None:
+        """(offset, jacobian) from ``origin``'s NED frame to the swarm frame; None when it is the swarm frame
+        (a shared origin: the emulator's default, a swarm's common EKF origin)."""
+        last, aff = self._last
+        if origin is last:          # the same origin object every message: no hashing
+            return aff
+        if origin in self._affine:
+            aff = self._affine[origin]
+        else:
+            aff = None
+            if origin != self.home:
                 pts = np.array([[0.0, 0, 0], [100.0, 0, 0], [0, 100.0, 0], [0, 0, 100.0]])
                 out = geodetic_to_ned(*ned_to_geodetic(pts, origin), self.home)
                 aff = (out[0], ((out[1:] - out[0]) / 100.0).T)
             self._affine[origin] = aff
+        self._last = (origin, aff)
         return aff
 
     def local_to_swarm(self, local_ned_m: np.ndarray, origin: GeoOrigin) -> np.ndarray:
         """A position in the NED frame about ``origin`` in the swarm frame."""
-        offset, jac = self._affine_of(origin)
-        return offset + jac @ local_ned_m
+        aff = self._affine_of(origin)
+        if aff is None:
+            return np.array(local_ned_m, dtype=float)
+        return aff[0] + aff[1] @ local_ned_m
 
     def swarm_to_local(self, swarm_ned_m: np.ndarray, origin: GeoOrigin) -> np.ndarray:
-        offset, jac = self._affine_of(origin)
-        return np.linalg.solve(jac, np.asarray(swarm_ned_m) - offset)
+        aff = self._affine_of(origin)
+        if aff is None:
+            return np.array(swarm_ned_m, dtype=float)
+        return np.linalg.solve(aff[1], np.asarray(swarm_ned_m) - aff[0])
 
     def geodetic_to_swarm(self, lat_deg: float, lon_deg: float, alt_m: float) -> np.ndarray:
         return geodetic_to_ned(lat_deg, lon_deg, alt_m, self.home)
@@ -361,7 +372,9 @@ class OwnPicture:
                wall_s: float) -> OwnState | None:
         """A LOCAL_POSITION_NED; the new state, or None if rejected (NaN, old, or no origin yet)."""
         t = time_boot_ms * 1e-3
-        if not _finite(x, y, z, vx, vy, vz) or max(abs(x), abs(y), abs(z)) > 1e6 or max(abs(vx), abs(vy), abs(vz)) > 1e3:
+        # finite and plausible in one pass (a NaN fails every comparison, an inf the bound)
+        if not (abs(x) <= 1e6 and abs(y) <= 1e6 and abs(z) <= 1e6 and abs(vx) <= 1e3 and abs(vy) <= 1e3
+                and abs(vz) <= 1e3):
             self.rejected += 1
             return None
         prev = self.state
