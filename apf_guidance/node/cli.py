@@ -350,6 +350,8 @@ async def run_nodes(args: argparse.Namespace, sysids: list[int], scenario, cfg) 
         watcher.cancel()
         return connected
     finally:
+        for n in nodes:         # every vehicle brakes before any node's slower close (logs, stats)
+            n.brake_to_hover()
         for n in nodes:
             await n.close()
         for w in writers:

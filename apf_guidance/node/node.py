@@ -45,9 +45,9 @@ from .tick import NeighbourView, TickBatcher, TickResult, node_navigation, tick_
 from .vehicle import VehicleManager, decode_heartbeat
 from .world import OwnPicture, OwnState, SwarmFrame, SwarmRole, Traffic
 
-SEVERITY = {"takeover": 4, "failsafe": 4, "stale": 4, "error": 3, "command": 5}
+SEVERITY = {"takeover": 4, "failsafe": 4, "stale": 4, "error": 3, "command": 5, "stop": 4}
 STATUSTEXT_KINDS = frozenset({"takeover", "failsafe", "stale", "resume", "control", "command", "mission",
-                              "formation", "takeoff", "error", "waiting"})
+                              "formation", "takeoff", "error", "waiting", "stop"})
 MAX_STATE_DELAY_T = 3.0   # own state that queued longer than this many periods T gets no setpoint
 
 log = logging.getLogger("apf_guidance.node")
@@ -123,6 +123,7 @@ class GuidanceNode:
         self._max_gap_s = 0.0            # the longest silence of the setpoint stream since that HEARTBEAT
         self._tasks: list[asyncio.Task] = []
         self._closed = False
+        self._braked = False
         self._tick_threshold_s = 0.75 * self.params.dt_s
         self.batcher = batcher or TickBatcher(defer=False)
         # state logged every log_every-th tick, and the periodic work (heartbeat, 1 Hz statistics) offset by
@@ -467,10 +468,32 @@ class GuidanceNode:
         finally:
             await self.close()
 
+    def brake_to_hover(self) -> bool:
+        """A clean stop (SIGTERM, SIGINT, ``--duration``) while this node commands the vehicle: one velocity
+        setpoint of zero (NED), so the autopilot brakes at its own limits at once instead of flying the last
+        target until its setpoint-loss failsafe (COM_OF_LOSS_T, GUID_TIMEOUT) fires, which then holds it
+        there. Only from fresh telemetry, only in control (never after a pilot took over, never during
+        ArduCopter's own take-off climb); True if it left. Once per node."""
+        if self._braked:
+            return False
+        self._braked = True
+        st = self.own.state
+        if (st is None or not self.commanding() or not self.vehicle.in_control or not self.limits_known
+                or self.refused is not None or not self.vehicle.setpoints_allowed()):
+            return False
+        try:
+            self.link.send(self.encoder.setpoint(st.t_s, "velocity", (0.0, 0.0, 0.0), None))
+        except Exception:
+            self.count_drop("send_error")
+            return False
+        self.report("stop", "guidance stopping: braking to a hover (the autopilot's setpoint-loss failsafe follows)")
+        return True
+
     async def close(self) -> None:
         if self._closed:
             return
         self._closed = True
+        self.brake_to_hover()
         for t in self._tasks:
             t.cancel()
         await asyncio.gather(*self._tasks, return_exceptions=True)

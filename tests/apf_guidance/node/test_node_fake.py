@@ -277,3 +277,36 @@ async def test_stock_params_assumed_when_unanswered(make_node):
     assert node.limits is not None and node.limits.timeout_s == 3.0
     assert any(k == "limits" and "stock assumed for" in t for _, k, t in node.events)
     await node.close()
+
+
+async def test_a_clean_stop_brakes_to_a_hover_only_while_in_control(make_node):
+    """SIGTERM/--duration while commanding: one zero-velocity setpoint, so the vehicle stops at once
+    instead of flying the last target until the setpoint-loss failsafe; never after a pilot took over."""
+    node, ap, link = make_node("px4", arm=True)
+    await node.start()
+    await ap.run_for(8.0)
+    assert ap.armed and ap.guided and np.linalg.norm(ap.vel) > 0.1, ap.vel   # flying towards the goal
+    n_sp = len(link.sent_of("SET_POSITION_TARGET_LOCAL_NED"))
+    await node.close()
+    sp = link.sent_of("SET_POSITION_TARGET_LOCAL_NED")
+    assert len(sp) == n_sp + 1
+    last = sp[-1]
+    assert last.type_mask == 3527 and (last.vx, last.vy, last.vz) == (0.0, 0.0, 0.0)
+    assert any(k == "stop" for _, k, _ in node.events)
+    texts = [m.text if isinstance(m.text, str) else m.text.decode() for m in link.sent_of("STATUSTEXT")]
+    assert any("braking to a hover" in t for t in texts), texts
+    link.on_message = lambda *a: None      # the node is gone: nothing answers the autopilot any more
+    await ap.run_for(1.0)                   # which follows the zero target: braking
+    assert np.linalg.norm(ap.vel) < 0.05, ap.vel
+
+
+async def test_a_clean_stop_after_a_pilot_took_over_sends_nothing(make_node):
+    node, ap, link = make_node("px4", arm=True)
+    await node.start()
+    await ap.run_for(8.0)
+    ap.mode = 3 << 16                                 # the pilot switches to POSCTL
+    await ap.run_for(1.0)
+    n_sp = len(link.sent_of("SET_POSITION_TARGET_LOCAL_NED"))
+    await node.close()
+    assert len(link.sent_of("SET_POSITION_TARGET_LOCAL_NED")) == n_sp
+    assert not any(k == "stop" for _, k, _ in node.events)
