@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import logging
+import math
 import os
 import signal
 import sys
@@ -291,10 +292,12 @@ async def run_nodes(args: argparse.Namespace, sysids: list[int], scenario, cfg) 
             writer = None
             if lp is not None:
                 # the 3D scene at 2 Hz: a node's log is mostly for plots; the emulator's truth log has the
-                # cluster's scene (at 10 Hz it was a third of the logging cost of the 100-node process)
+                # cluster's scene (at 10 Hz it was a third of the logging cost of the 100-node process), so
+                # the many-node process writes each vehicle's scene once, at the start (then it was 4 % of it)
                 try:
                     writer = RunLogWriter(lp, f"node:{sid}", {"sysid": sid, "connect": url, "arm": args.arm,
-                                                              "config": str(scenario.source)}, scene_period_s=0.5)
+                                                              "config": str(scenario.source)},
+                                          scene_period_s=math.inf if many else 0.5)
                 except OSError as err:
                     raise StartError(f"--log {args.log}: cannot write {lp} ({err.strerror or err}); "
                                      "give a --log path in a writable folder") from None

@@ -40,7 +40,8 @@ def components_mps2(res: Any, row: int, mass_kg: float) -> np.ndarray:
 
 
 class DebugVectors:
-    """Rate-limited DEBUG_VECT of one node. ``after_tick(t_s, res, row)`` after its setpoint left."""
+    """Rate-limited DEBUG_VECT of one node. ``after_tick(t_s, res, row)`` after its setpoint left; ``send``
+    takes the three messages at once (``Link.send_many``: one datagram on UDP)."""
 
     __slots__ = ("mav", "send", "mass_kg", "period_s", "sent", "skipped_nonfinite", "_next_s", "_phase")
 
@@ -71,7 +72,6 @@ class DebugVectors:
             return False
         usec = max(0, int(t_s * 1e6)) if math.isfinite(t_s) else 0
         enc = self.mav.debug_vect_encode
-        for name, (x, y, z) in zip(NAMES, comp.tolist(), strict=True):
-            self.send(enc(name, usec, x, y, z))
+        self.send([enc(name, usec, x, y, z) for name, (x, y, z) in zip(NAMES, comp.tolist(), strict=True)])
         self.sent += 1
         return True

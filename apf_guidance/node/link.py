@@ -103,6 +103,11 @@ class Link:
     def send(self, msg: Any) -> None:
         raise NotImplementedError
 
+    def send_many(self, msgs: list) -> None:
+        """Several messages at once (the UDP link packs them into one datagram)."""
+        for m in msgs:
+            self.send(m)
+
     def send_to(self, msg: Any, addr: Any) -> None:
         self.send(msg)
 
@@ -249,6 +254,37 @@ class UdpServerLink(Link):
 
     def send(self, msg: Any) -> None:
         self.send_to(msg, self.peer)
+
+    def send_many(self, msgs: list) -> None:
+        """``msgs`` in one datagram to the autopilot, consecutive sequence numbers: MAVLink allows several
+        frames in a datagram, and PX4, ArduPilot, mavlink-router and the emulator parse a datagram as a byte
+        stream (the emulator sends its telemetry so). One send instead of one per message; signed links
+        send them one by one (each signature takes its own timestamp)."""
+        addr, mav = self.peer, self.mav
+        if addr is None or self._sock is None:
+            self.stats.tx_no_peer += len(msgs)
+            return
+        if self.signing is not None or mav.protocol_marker != mavlink_wire.STX_V2:
+            for m in msgs:
+                self.send_to(m, addr)
+            return
+        frames, seq = [], mav.seq
+        for m in msgs:
+            b = mavlink_wire.pack(m, seq, mav.srcSystem, mav.srcComponent)
+            if b is None:
+                mav.seq = seq
+                b = m.pack(mav)
+            frames.append(b)
+            seq = (seq + 1) % 256
+        buf = b"".join(frames)
+        try:
+            self._sock.sendto(buf, addr)
+        except OSError:
+            self.stats.tx_errors += 1
+            return
+        self.stats.tx_messages += len(frames)
+        self.stats.tx_bytes += len(buf)
+        mav.seq = seq
 
     def send_to(self, msg: Any, addr: Any) -> None:
         if addr is None or self._sock is None:

@@ -131,7 +131,7 @@ class GuidanceNode:
         self._log_count = self.sysid % cfg.log_every
         self._phase = (self.sysid % 50) / 50.0
         # the command's attraction/repulsion/safety parts for the ground station (DEBUG_VECT), None: off
-        self.debug_vectors = (DebugVectors(link.mav, link.send, self.params.mass_kg, settings.debug_vect_hz,
+        self.debug_vectors = (DebugVectors(link.mav, link.send_many, self.params.mass_kg, settings.debug_vect_hz,
                                            self.sysid) if settings.debug_vect_hz > 0 else None)
 
     # ------------------------------------------------------------------------------------- reporting

@@ -61,7 +61,7 @@ class _Res:
 
 def test_rate_limited_in_autopilot_time_and_never_nonfinite():
     sent = []
-    dv = DebugVectors(make_mav(3, 191), sent.append, mass_kg=1.0, rate_hz=5.0, sysid=3)
+    dv = DebugVectors(make_mav(3, 191), sent.extend, mass_kg=1.0, rate_hz=5.0, sysid=3)
     for k in range(500):                       # 10 s of ticks at T = 0.02 s
         dv.after_tick(10.0 + 0.02 * k, _Res([1.0, 2.0, 3.0]), 0)
     assert len(sent) == 3 * dv.sent and 49 <= dv.sent <= 50, dv.sent

@@ -194,3 +194,22 @@ async def test_sent_frames_are_byte_for_byte_what_pymavlink_packs():
     finally:
         link.close()
         rx.close()
+
+
+async def test_send_many_is_one_datagram_of_consecutive_frames():
+    port = _free_port()
+    link = UdpServerLink(7, 191, "127.0.0.1", port)
+    await link.start(lambda m, wall, addr: None)
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(2.0)
+    try:
+        link.peer = rx.getsockname()
+        link.mav.seq = 254
+        link.send_many([link.mav.debug_vect_encode(name, 5, 1.0, 2.0, 3.0) for name in (b"A", b"B", b"C")])
+        msgs = make_mav(255, 0).parse_buffer(rx.recv(1000))
+        assert [(m.name, m.get_seq()) for m in msgs] == [("A", 254), ("B", 255), ("C", 0)]
+        assert link.mav.seq == 1 and link.stats.tx_messages == 3
+    finally:
+        link.close()
+        rx.close()
