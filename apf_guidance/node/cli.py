@@ -274,7 +274,8 @@ async def run_nodes(args: argparse.Namespace, sysids: list[int], scenario, cfg) 
     watches: list[HeartbeatWatch] = []
     places: list[tuple[str, str]] = []   # per node: where it listens, and the flag that sets it
     writers = []
-    batcher = TickBatcher(defer=many)   # many nodes: the ticks due together run as one vectorised call
+    # many nodes: the ticks due together run as one vectorised call, batches at least T/2 apart
+    batcher = TickBatcher(defer=many, min_interval_s=0.5 * scenario.params.dt_s if many else 0.0)
     try:
         for k, sid in enumerate(sysids):
             if args.connect:

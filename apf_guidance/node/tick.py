@@ -14,6 +14,7 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 import logging
+import math
 import time
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -294,25 +295,41 @@ class Tickable(Protocol):
 class TickBatcher:
     """Runs the ticks of a process's nodes at the end of the event-loop iteration in which their telemetry
     arrived, after the link drained its socket (newest wins). ``defer`` True (many nodes in one process): the
-    nodes due in one iteration tick together; False: each node in its own field call."""
+    nodes due in one iteration tick together; False: each node in its own field call.
 
-    def __init__(self, defer: bool = False) -> None:
+    ``min_interval_s`` (many nodes): batches start at least this far apart (event-loop time); a node due
+    sooner waits for the next batch, with the nodes that fall due meanwhile. The field and safety layer cost
+    nearly the same for 25 rows as for 100 (numpy's per-call overhead), and an emulator or a swarm spreads
+    its vehicles' telemetry over the period, so 100 nodes ticked in every iteration paid that fixed cost
+    ~200 times a second. At T/2 a state waits at most T/2 more; it is still refused if it queued too long."""
+
+    def __init__(self, defer: bool = False, min_interval_s: float = 0.0) -> None:
         self.defer = defer
+        self.min_interval_s = float(min_interval_s)
         self._due: list[Tickable] = []
         self._queued: set[int] = set()
+        self._last_run = -math.inf
         self.batches = 0
         self.rows = 0
 
     def submit(self, node: Tickable) -> None:
-        """``node`` has a new own state; it is ticked once at the end of this iteration (idempotent)."""
+        """``node`` has a new own state; it is ticked once, at the end of this iteration or, with
+        ``min_interval_s``, in the next batch (idempotent)."""
         if id(node) in self._queued:
             return
         if not self._due:
-            asyncio.get_running_loop().call_soon(self._run)
+            loop = asyncio.get_running_loop()
+            wait = self._last_run + self.min_interval_s - loop.time()
+            if wait > 0:
+                loop.call_later(wait, self._run)
+            else:
+                loop.call_soon(self._run)
         self._queued.add(id(node))
         self._due.append(node)
 
     def _run(self) -> None:
+        if self.min_interval_s > 0:
+            self._last_run = asyncio.get_running_loop().time()
         due, self._due = self._due, []
         self._queued.clear()
         groups: dict[tuple, list] = {}

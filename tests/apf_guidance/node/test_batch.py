@@ -133,3 +133,44 @@ async def test_a_node_without_fresh_telemetry_sends_nothing_in_a_batch():
     assert counts == [5, 4, 5]
     stamps = [m.time_boot_ms for m in _setpoints(nodes[1])]
     assert len(stamps) == len(set(stamps)) and max(stamps) == 1060
+
+
+class _Counting:
+    """The least a batcher needs of a node: a pending state to claim, and a record of the batches."""
+
+    def __init__(self, sysid: int, batches: list) -> None:
+        self.sysid, self.batches = sysid, batches
+
+    def claim_tick(self):
+        return None          # nothing to compute: the test looks at when the batches run, not what they send
+
+    def tick_key(self):
+        return ()
+
+
+async def test_batches_start_at_least_min_interval_apart_and_collect_what_fell_due():
+    loop = asyncio.get_running_loop()
+    batcher = TickBatcher(defer=True, min_interval_s=0.05)
+    runs: list[tuple[float, int]] = []
+    real_run = batcher._run
+
+    def run() -> None:
+        runs.append((loop.time(), len(batcher._due)))
+        real_run()
+
+    batcher._run = run
+    nodes = [_Counting(s, []) for s in range(1, 5)]
+    batcher.submit(nodes[0])              # the first batch: at once (nothing ran before)
+    await asyncio.sleep(0)
+    await asyncio.sleep(0)
+    assert len(runs) == 1 and runs[0][1] == 1
+    t0 = runs[0][0]
+    batcher.submit(nodes[1])              # due 0 s after the last batch: waits for the interval ...
+    await asyncio.sleep(0.01)
+    batcher.submit(nodes[2])              # ... and these join it
+    batcher.submit(nodes[3])
+    batcher.submit(nodes[2])              # idempotent
+    assert len(runs) == 1
+    while len(runs) < 2:
+        await asyncio.sleep(0.005)
+    assert runs[1][0] - t0 >= 0.05 - 1e-3 and runs[1][1] == 3
