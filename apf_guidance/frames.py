@@ -9,6 +9,7 @@ carry over between those frames unchanged; positions are converted through geode
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -47,6 +48,41 @@ def geodetic_to_ned(lat_deg: np.ndarray | float, lon_deg: np.ndarray | float, al
 
     n, e, d = pymap3d.geodetic2ned(lat_deg, lon_deg, alt_m, origin.lat_deg, origin.lon_deg, origin.alt_m)
     return np.stack([np.asarray(n, float), np.asarray(e, float), np.asarray(d, float)], axis=-1)
+
+
+class NedProjector:
+    """Latitude, longitude (deg), altitude (m) of one point to local NED about a fixed ``origin``: pymap3d's
+    geodetic2ned (WGS-84 to ECEF, then the origin's rotation) with the origin's terms computed once and
+    plain floats instead of arrays, for the node's one-neighbour-report-at-a-time path (~20 us a call
+    through pymap3d; the 100-node process converts ~2,000 a second). Agrees with ``geodetic_to_ned`` to
+    < 1e-6 m (tests/apf_guidance/test_frames.py)."""
+
+    _A = 6378137.0
+    _B = 6356752.31424518
+
+    def __init__(self, origin: GeoOrigin) -> None:
+        self.origin = origin
+        a, b = self._A, self._B
+        self._e2 = 1.0 - (b * b) / (a * a)
+        self._x0, self._y0, self._z0 = self._ecef(origin.lat_deg, origin.lon_deg, origin.alt_m)
+        lat0, lon0 = math.radians(origin.lat_deg), math.radians(origin.lon_deg)
+        self._sl, self._cl, self._so, self._co = math.sin(lat0), math.cos(lat0), math.sin(lon0), math.cos(lon0)
+
+    def _ecef(self, lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, float, float]:
+        lat, lon = math.radians(lat_deg), math.radians(lon_deg)
+        sl, cl = math.sin(lat), math.cos(lat)
+        n = self._A / math.sqrt(1.0 - self._e2 * sl * sl)
+        return (n + alt_m) * cl * math.cos(lon), (n + alt_m) * cl * math.sin(lon), (n * (1.0 - self._e2) + alt_m) * sl
+
+    def __call__(self, lat_deg: float, lon_deg: float, alt_m: float) -> np.ndarray:
+        x, y, z = self._ecef(lat_deg, lon_deg, alt_m)
+        dx, dy, dz = x - self._x0, y - self._y0, z - self._z0
+        sl, cl, so, co = self._sl, self._cl, self._so, self._co
+        t = co * dx + so * dy
+        east = -so * dx + co * dy
+        north = -sl * t + cl * dz
+        up = cl * t + sl * dz
+        return np.array([north, east, -up])
 
 
 def reframe_ned(ned_m: np.ndarray, src: GeoOrigin, dst: GeoOrigin) -> np.ndarray:

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..frames import GeoOrigin, geodetic_to_ned, ned_to_geodetic
+from ..frames import GeoOrigin, NedProjector, geodetic_to_ned, ned_to_geodetic
 from ..neighbour_freshness import extrapolated, is_fresh
 from ..obstacles import Spheres
 from .protocol import SWARM_MSG_IDS
@@ -111,8 +111,11 @@ class AutopilotClock:
         sample of the last DELAY_WINDOW_S. 0 before any sample."""
         if not self._win:
             return 0.0
-        ref = min(self._offset(w, b) for w, b in self._win)   # the window keeps only candidate minima: short
-        return self.rate * (self._offset(wall_s, boot_s) - ref)
+        # the window is a sliding minimum: offsets increase from its head (update pops every larger one
+        # before it appends), so the head is the least-delayed sample (a rate refined since shifts the
+        # entries against each other by their boot-time span x the relative change: well under 1 ms once
+        # the clock is settled, and an unsettled clock's delay is not acted on)
+        return self.rate * (self._offset(wall_s, boot_s) - self._offset(*self._win[0]))
 
     def now(self, wall_s: float) -> float | None:
         """Estimated autopilot time at ``wall_s`` (None before the first sample)."""
@@ -128,6 +131,7 @@ class SwarmFrame:
         self.home = home
         self._affine: dict[GeoOrigin, tuple[np.ndarray, np.ndarray] | None] = {}
         self._last: tuple[GeoOrigin | None, tuple[np.ndarray, np.ndarray] | None] = (None, None)
+        self._proj: NedProjector | None = None
 
     def _affine_of(self, origin: GeoOrigin) -> tuple[np.ndarray, np.ndarray] | None:
         """(offset, jacobian) from ``origin``'s NED frame to the swarm frame; None when it is the swarm frame
@@ -161,7 +165,10 @@ class SwarmFrame:
         return np.linalg.solve(aff[1], np.asarray(swarm_ned_m) - aff[0])
 
     def geodetic_to_swarm(self, lat_deg: float, lon_deg: float, alt_m: float) -> np.ndarray:
-        return geodetic_to_ned(lat_deg, lon_deg, alt_m, self.home)
+        proj = self._proj
+        if proj is None:
+            proj = self._proj = NedProjector(self.home)
+        return proj(lat_deg, lon_deg, alt_m)
 
 
 @dataclass(frozen=True)

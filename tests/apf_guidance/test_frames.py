@@ -63,3 +63,17 @@ def test_reframe_between_two_origins(rng):
 def test_reframe_same_origin_is_identity():
     pts = np.array([[1.0, 2.0, -3.0], [4.0, -5.0, 6.0]])
     np.testing.assert_array_equal(reframe_ned(pts, HOME, GeoOrigin(*vars(HOME).values())), pts)
+
+
+def test_ned_projector_agrees_with_pymap3d_over_a_task_area():
+    from apf_guidance.frames import NedProjector
+
+    rng = np.random.default_rng(3)
+    for origin in (GeoOrigin(47.397742, 8.545594, 488.0), GeoOrigin(-33.9, 151.2, 20.0), GeoOrigin(70.0, -150.0, 0.0)):
+        proj = NedProjector(origin)
+        lat = origin.lat_deg + rng.uniform(-0.05, 0.05, 50)      # ~5 km
+        lon = origin.lon_deg + rng.uniform(-0.05, 0.05, 50)
+        alt = origin.alt_m + rng.uniform(-100, 3000, 50)
+        want = geodetic_to_ned(lat, lon, alt, origin)
+        got = np.array([proj(float(a), float(b), float(c)) for a, b, c in zip(lat, lon, alt, strict=True)])
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-6)
