@@ -130,12 +130,14 @@ def solve_rows(solve, owner, g, b, weight, slack, shaped, vel, sp: SafetyParams,
     """The small QPs of the vehicles in ``solve``; the fallback for the infeasible ones."""
     a_max = params.a_max_mps2
     k = sp.max_constraints
-    sel = np.isin(owner, solve)
-    o, gs, bs = owner[sel], g[sel], b[sel]
-    gn = np.linalg.norm(gs, axis=1)
-    s_norm = slack[sel] / np.maximum(gn, 1e-12)
+    mine = np.zeros(len(shaped), dtype=bool)
+    mine[solve] = True
+    sel = np.flatnonzero(mine.take(owner))           # the rows of the vehicles solved for
+    o, gs, bs = owner.take(sel), g.take(sel, axis=0), b.take(sel)
+    gn = np.sqrt(np.einsum("ij,ij->i", gs, gs))
+    s_norm = slack.take(sel) / np.maximum(gn, 1e-12)
     order = np.lexsort((s_norm, o))                  # by owner, most binding first
-    o, gs, bs = o[order], gs[order], bs[order]
+    o, gs, bs = o.take(order), gs.take(order, axis=0), bs.take(order)
     row_of = np.searchsorted(solve, o)
     rank = np.arange(len(o)) - np.searchsorted(o, solve)[row_of]
     k = min(k, int(rank.max()) + 1)                  # no more columns than the busiest vehicle needs
@@ -165,8 +167,9 @@ def solve_rows(solve, owner, g, b, weight, slack, shaped, vel, sp: SafetyParams,
     if out_ball.any():
         c = (b0 / np.maximum(gg, 1e-300))[:, None] * g0
         q = np.where(out_ball[:, None], _on_sphere(q, c, gg > 0, a_max), q)
-    ok1 = (np.isfinite(q).all(axis=1)
-           & np.all(np.einsum("mkc,mc->mk", gp, np.nan_to_num(q)) <= bp + 1e-9 * (1.0 + np.abs(bp)), axis=1))
+    finite = np.isfinite(q).all(axis=1)
+    ok1 = finite & np.all(np.einsum("mkc,mc->mk", gp, np.where(finite[:, None], q, 0.0))
+                          <= bp + 1e-9 * (1.0 + np.abs(bp)), axis=1)
     a[ok1], feasible[ok1] = q[ok1], True
     rest = np.flatnonzero(~ok1)
     if len(rest):

@@ -26,11 +26,11 @@ Frame: local NED, metres, z down. Pure numpy.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from .obstacles import ObstacleSet, cylinder_clearance, sphere_clearance
+from .obstacles import ObstacleSet, cylinder_clearance
 from .safety_params import SafetyParams
 
 Z_DOWN = np.array([0.0, 0.0, 1.0])
@@ -43,58 +43,59 @@ HARD_SURFACE_M = 0.3
 
 @dataclass
 class Rows:
-    """Barrier rows, flat: owner vehicle (C,), G (C,3), b (C,), h (C,), urgency weight (C,) (information)."""
+    """Barrier rows, collected per kind (threats, pairs, obstacles, geofence faces) as their geometry, then
+    turned into ``G a <= b`` by one :func:`barrier_row` call for all of them (one set of array operations
+    per tick instead of one per kind: the layer's cost is numpy's per-call overhead, see docs/science.md
+    "Costs"). Each piece: owner (C,), unit normal n (C,3), rho (C,), rho_dot (C,), curvature (C,) and its
+    kind's margin D, hard distance, braking capacity A, share and urgency gain."""
 
-    owner: list
-    g: list
-    b: list
-    h: list
-    weight: list
+    pieces: list = field(default_factory=list)
 
-    def add(self, owner, g, b, h, weight) -> None:
+    def add(self, owner, n, rho, rho_dot, curvature, margin_m: float, hard_m: float, brake_mps2: float,
+            share: float, weight_gain: float) -> None:
         if len(owner):
-            self.owner.append(owner)
-            self.g.append(g)
-            self.b.append(b)
-            self.h.append(h)
-            self.weight.append(weight)
+            self.pieces.append((owner, n, rho, rho_dot, curvature, (margin_m, hard_m, brake_mps2, share, weight_gain)))
 
-    def arrays(self):
-        if not self.owner:
+    def arrays(self, kappa_per_s: float, emergency_mps2: float):
+        """owner (C,), G (C,3), b (C,), h (C,), urgency weight (C,) = gain / max(rho - D, 5 cm) (information),
+        in the order the pieces were added."""
+        if not self.pieces:
             return np.zeros(0, np.intp), np.zeros((0, 3)), np.zeros(0), np.zeros(0), np.zeros(0)
-        return (np.concatenate(self.owner), np.concatenate(self.g), np.concatenate(self.b),
-                np.concatenate(self.h), np.concatenate(self.weight))
+        if len(self.pieces) == 1:
+            owner, n, rho, rdot, curv, (margin, hard, brake, share, gain) = self.pieces[0]
+        else:
+            owner, n, rho, rdot, curv = (np.concatenate([pc[k] for pc in self.pieces]) for k in range(5))
+            margin, hard, brake, share, gain = np.repeat(np.array([pc[5] for pc in self.pieces]).T,
+                                                         [len(pc[0]) for pc in self.pieces], axis=1)
+        g, b, h = barrier_row(n, rho, rdot, curv, margin, hard, brake, kappa_per_s, share, emergency_mps2)
+        return owner, g, b, h, gain / np.maximum(rho - margin, 0.05)
 
 
 def barrier_row(n: np.ndarray, rho_m: np.ndarray, rho_dot_mps: np.ndarray, curvature_mps2: np.ndarray,
-                margin_m: float, hard_m: float, brake_mps2: float, kappa_per_s: float, share: float,
-                emergency_mps2: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                margin_m, hard_m, brake_mps2, kappa_per_s: float, share, emergency_mps2: float
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One barrier per row (vectorised): ``G a <= b`` and the barrier value h (m/s).
 
     n (C,3): unit normal along which rho grows; rho_m, rho_dot_mps (C,): distance and its rate;
     curvature_mps2 (C,): ``(|w_perp|^2 - rho_dot^2)/r`` (0 for a plane); ``brake_mps2``: A in h.
+    ``margin_m``, ``hard_m``, ``brake_mps2`` and ``share`` are numbers or one per row.
     Outside the margin D (``margin_m``) it is the barrier of the module docstring. Between D and the hard
     distance (``hard_m``, just outside a collision) the same barrier is kept about the hard distance, plus
     a push out of the margin growing to ``emergency/2`` at the hard distance while the outward speed is
     below ``sqrt(2 A depth) + 5 cm/s``. Below the hard distance: ``n.a >= emergency`` while not leaving."""
-
-    def certificate(dist):
-        x = rho_m - dist
-        root = np.sqrt(2.0 * brake_mps2 * np.maximum(x, _EPS_X_M))
-        h = root + rho_dot_mps
-        return h, curvature_mps2 + brake_mps2 * rho_dot_mps / root + kappa_per_s * h
-
-    h, bound = certificate(margin_m)
-    h_hard, bound_hard = certificate(hard_m)
-    depth = np.maximum(margin_m - rho_m, 0.0)
-    v_out = np.sqrt(2.0 * brake_mps2 * depth) + 0.05
-    push = np.where(rho_dot_mps < v_out, 0.5 * emergency_mps2 * np.minimum(depth / max(margin_m - hard_m, 1e-6), 1.0),
-                    0.0)
     inside = rho_m <= margin_m
     below = rho_m <= hard_m
-    b = np.where(below, np.where(rho_dot_mps < v_out, -emergency_mps2, 1e9),
-                 np.where(inside, bound_hard - push, bound)) * share
-    h = np.where(inside, np.minimum(h_hard, 0.0) - depth, h)
+    # the certificate about D outside the margin, about the hard distance inside it
+    x = rho_m - np.where(inside, hard_m, margin_m)
+    two_a = 2.0 * brake_mps2
+    root = np.sqrt(two_a * np.maximum(x, _EPS_X_M))
+    h = root + rho_dot_mps
+    bound = curvature_mps2 + brake_mps2 * rho_dot_mps / root + kappa_per_s * h
+    depth = np.maximum(margin_m - rho_m, 0.0)
+    slow = rho_dot_mps < np.sqrt(two_a * depth) + 0.05
+    push = np.where(slow, 0.5 * emergency_mps2 * np.minimum(depth / np.maximum(margin_m - hard_m, 1e-6), 1.0), 0.0)
+    b = np.where(below, np.where(slow, -emergency_mps2, 1e9), bound - push) * share
+    h = np.where(inside, np.minimum(h, 0.0) - depth, h)
     return -n, b, h
 
 
@@ -115,78 +116,104 @@ def right_of(u: np.ndarray) -> np.ndarray:
     return unit_rows(r)[0]
 
 
-def pair_rows(rows: Rows, ia, dp, dv, d, sp: SafetyParams, a_brake: float) -> None:
-    """Pair barriers of vehicles ia: dp = p_i - p_j, dv = v_i - v_j, d = |dp|."""
+def pair_rows(rows: Rows, ia, dp, dv, d, sp: SafetyParams, a_brake: float, mirror=None) -> None:
+    """Pair barriers of vehicles ia: dp = p_i - p_j, dv = v_i - v_j, d = |dp|. ``mirror`` (j of each pair):
+    j gets the mirrored row too (normal negated, the same rho, rho_dot, curvature, hence the same b and h)."""
     if not len(ia):
         return
-    d = d.copy()
     coincident = d <= 0.0
-    d[coincident] = 1e-9
-    n = dp / d[:, None]
-    if coincident.any():   # no direction: brake along a fixed, consistent axis (north) rather than NaN
+    if coincident.any():   # no direction: both brake along a fixed, consistent axis (north) rather than NaN
+        if mirror is not None:
+            ia, dp, dv, d = (np.concatenate([ia, mirror]), np.concatenate([dp, -dp]), np.concatenate([dv, -dv]),
+                             np.tile(d, 2))
+            coincident, mirror = np.tile(coincident, 2), None
+        d = np.where(coincident, 1e-9, d)
+        n = dp / d[:, None]
         n[coincident] = [1.0, 0.0, 0.0]
+    else:
+        n = dp / d[:, None]
     rdot = np.einsum("ij,ij->i", n, dv)
     curv = (np.einsum("ij,ij->i", dv, dv) - rdot * rdot) / d
-    g, b, h = barrier_row(n, d, rdot, curv, sp.pair_distance_m, HARD_PAIR_M + sp.hard_margin_m, 2.0 * a_brake, sp.kappa_per_s,
-                          sp.neighbour_share, a_brake)
-    rows.add(ia, g, b, h, 1.0 / np.maximum(d - sp.pair_distance_m, 0.05))
+    if mirror is not None:
+        ia, n, d, rdot, curv = (np.concatenate([ia, mirror]), np.concatenate([n, -n]), np.tile(d, 2),
+                                np.tile(rdot, 2), np.tile(curv, 2))
+    rows.add(ia, n, d, rdot, curv, sp.pair_distance_m, HARD_PAIR_M + sp.hard_margin_m, 2.0 * a_brake,
+             sp.neighbour_share, 1.0)
 
 
 def obstacle_rows(rows: Rows, pos, vel, obstacles: ObstacleSet, reach_m: float, sp: SafetyParams,
                    a_brake: float) -> None:
+    """Barriers of every (vehicle, obstacle) with clearance <= ``reach_m``, by vehicle then obstacle
+    (spheres first). Clearances of all pairs first (a few array operations), normals only where needed."""
     if not len(obstacles):
         return
-    near = obstacles.rows_near(pos, reach_m)
-    if not len(near):
-        return
-    p, v = pos[near], vel[near]
-    parts = []
-    if len(obstacles.spheres):
-        rho, nrm = sphere_clearance(p, obstacles.spheres)
-        centre_d = rho + obstacles.spheres.radii_m[None, :]
-        parts.append((rho, nrm, centre_d))
-    if len(obstacles.cylinders):
-        rho, nrm = cylinder_clearance(p, obstacles.cylinders)
-        parts.append((rho, nrm, np.full_like(rho, np.inf)))   # curvature dropped: conservative
-    rho = np.concatenate([x[0] for x in parts], axis=1)
-    nrm = np.concatenate([x[1] for x in parts], axis=1)
-    cen = np.concatenate([x[2] for x in parts], axis=1)
-    r, m = np.nonzero(rho <= reach_m)
+    sph, cyl = obstacles.spheres, obstacles.cylinders
+    n_s = len(sph)
+    rhos = []
+    if n_s:
+        diff_s = pos[:, None, :] - sph.centres_m[None, :, :]
+        dist_s = np.linalg.norm(diff_s, axis=2)
+        rhos.append(dist_s - sph.radii_m[None, :])
+    if len(cyl):
+        horiz = pos[:, None, :2] - cyl.axes_ne_m[None, :, :]
+        r_h = np.linalg.norm(horiz, axis=2)
+        dh = np.maximum(r_h - cyl.radii_m[None, :], 0.0)
+        z = pos[:, None, 2]
+        top, bottom = cyl.tops_down_m[None, :], cyl.bottoms_down_m[None, :]
+        dz = np.where(z < top, z - top, np.where(z > bottom, z - bottom, 0.0))
+        out_dist = np.hypot(dh, dz)
+        cyl_inside = bool((out_dist <= 0.0).any())
+        rho_c = out_dist
+        if cyl_inside:          # rare: the depth to each face, as obstacles.cylinder_clearance computes it
+            rho_c, nrm_c = cylinder_clearance(pos, cyl)
+        rhos.append(rho_c)
+    rho_all = rhos[0] if len(rhos) == 1 else np.concatenate(rhos, axis=1)
+    r, m = np.nonzero(rho_all <= reach_m)
     if not len(r):
         return
-    n = nrm[r, m]
-    zero = np.linalg.norm(n, axis=1) == 0.0
-    n[zero] = [1.0, 0.0, 0.0]
-    vv = v[r]
+    rho = rho_all[r, m]
+    n = np.empty((len(r), 3))
+    is_s = m < n_s
+    if n_s:
+        rs, ms = (r, m) if is_s.all() else (r[is_s], m[is_s])
+        dd = dist_s[rs, ms]
+        n[is_s] = np.where(dd[:, None] > 0.0, diff_s[rs, ms] / np.where(dd > 0.0, dd, 1.0)[:, None], 0.0)
+        cen = rho + sph.radii_m[np.minimum(m, n_s - 1)]
+    if not is_s.all():
+        rc, mc = r[~is_s], m[~is_s] - n_s
+        if cyl_inside:
+            n[~is_s] = nrm_c[rc, mc]
+        else:
+            rr, od = r_h[rc, mc], out_dist[rc, mc]
+            radial = np.where(rr[:, None] > 0.0, horiz[rc, mc] / np.where(rr > 0.0, rr, 1.0)[:, None], 0.0)
+            out_vec = np.concatenate([radial * dh[rc, mc][:, None], dz[rc, mc][:, None]], axis=1)
+            n[~is_s] = np.where(od[:, None] > 0.0, out_vec / np.where(od > 0.0, od, 1.0)[:, None], 0.0)
+    zero = ~n.any(axis=1)
+    if zero.any():
+        n[zero] = [1.0, 0.0, 0.0]
+    vv = vel[r]
     rdot = np.einsum("ij,ij->i", n, vv)
-    curv = np.where(np.isfinite(cen[r, m]), (np.einsum("ij,ij->i", vv, vv) - rdot * rdot)
-                    / np.maximum(cen[r, m], 1e-6), 0.0)
-    g, b, h = barrier_row(n, rho[r, m], rdot, curv, sp.obstacle_margin_m, HARD_SURFACE_M + sp.hard_margin_m, a_brake, sp.kappa_per_s,
-                          1.0, a_brake)
-    rows.add(near[r], g, b, h, 1.0 / np.maximum(rho[r, m] - sp.obstacle_margin_m, 0.05))
+    if n_s:   # spheres: curvature about the centre; cylinders: dropped (conservative)
+        curv = np.where(is_s, (np.einsum("ij,ij->i", vv, vv) - rdot * rdot) / np.maximum(cen, 1e-6), 0.0)
+    else:
+        curv = np.zeros(len(r))
+    rows.add(r, n, rho, rdot, curv, sp.obstacle_margin_m, HARD_SURFACE_M + sp.hard_margin_m, a_brake, 1.0, 1.0)
 
+
+# the six faces of the geofence box: +N, -N, +E, -E, +D, -D (sign: +1 for the max face)
+_FACE_AXIS = np.array([0, 0, 1, 1, 2, 2])
+_FACE_SIGN = np.array([1.0, -1.0, 1.0, -1.0, 1.0, -1.0])
 
 
 def geofence_rows(rows: Rows, pos, vel, fence_min, fence_max, reach_m, sp: SafetyParams, a_brake) -> None:
-    owners, gs, rhos, rdots = [], [], [], []
-    for k in range(3):
-        for sign, bound in ((1.0, fence_max[k]), (-1.0, fence_min[k])):
-            rho = sign * (bound - pos[:, k])             # distance to the face, inside positive
-            sel = np.flatnonzero(rho <= reach_m)
-            if not len(sel):
-                continue
-            n = np.zeros((len(sel), 3))
-            n[:, k] = -sign                               # rho grows moving away from the face
-            owners.append(sel)
-            gs.append(n)
-            rhos.append(rho[sel])
-            rdots.append(-sign * vel[sel, k])
-    if not owners:
+    """One barrier per geofence face within ``reach_m`` of a vehicle, face by face (N max, N min, E max, ...)."""
+    bound = np.column_stack([fence_max, fence_min]).reshape(6)
+    rho_all = _FACE_SIGN[:, None] * (bound[:, None] - pos.T[_FACE_AXIS])   # (6,N) distance to each face, inside +
+    face, sel = np.nonzero(rho_all <= reach_m)
+    if not len(sel):
         return
-    n = np.concatenate(gs)
-    rho = np.concatenate(rhos)
-    g, b, h = barrier_row(n, rho, np.concatenate(rdots), np.zeros(len(rho)), sp.geofence_margin_m,
-                          min(HARD_SURFACE_M, 0.5 * sp.geofence_margin_m), a_brake, sp.kappa_per_s, 1.0, a_brake)
-    rows.add(np.concatenate(owners), g, b, h, 1.0 / np.maximum(rho - sp.geofence_margin_m, 0.05))
-
-
+    axis, sign = _FACE_AXIS[face], _FACE_SIGN[face]
+    n = np.zeros((len(sel), 3))
+    n[np.arange(len(sel)), axis] = -sign                  # rho grows moving away from the face
+    rows.add(sel, n, rho_all[face, sel], -sign * vel[sel, axis], np.zeros(len(sel)), sp.geofence_margin_m,
+             min(HARD_SURFACE_M, 0.5 * sp.geofence_margin_m), a_brake, 1.0, 1.0)

@@ -41,37 +41,40 @@ def shaping(ia, mirror, dp, w, d, nominal, n_veh: int, sp: SafetyParams) -> np.n
     out = np.zeros((n_veh, 3))
     if not len(ia):
         return out
+    # ndarray.take rather than fancy indexing throughout: the same rows, several times faster at this size
     f_i = np.zeros((len(ia), 3))
     f_j = np.zeros((len(ia), 3)) if mirror is not None else None
     if sp.rotation_gain_mps2 > 0.0:
         near = np.flatnonzero((d < sp.rotation_range_m) & (d > 0.0))
         if len(near):
-            m = dp[near] / d[near, None]
-            closing = np.einsum("ij,ij->i", m, w[near]) > 0.05
-            wgt = np.clip((sp.rotation_range_m - d[near]) / max(sp.rotation_range_m - sp.pair_distance_m, 1e-6),
+            d_n = d.take(near)
+            m = dp.take(near, axis=0) / d_n[:, None]
+            closing = np.einsum("ij,ij->i", m, w.take(near, axis=0)) > 0.05
+            wgt = np.clip((sp.rotation_range_m - d_n) / max(sp.rotation_range_m - sp.pair_distance_m, 1e-6),
                           0.0, 1.0) * sp.rotation_gain_mps2
             r = right_z(m) * wgt[:, None]
-            on_i = closing | (np.einsum("ij,ij->i", m, nominal[ia[near]]) > 0.0)
-            f_i[near] += r * on_i[:, None]
+            on_i = closing | (np.einsum("ij,ij->i", m, nominal.take(ia.take(near), axis=0)) > 0.0)
+            f_i[near] = r * on_i[:, None]
             if mirror is not None:
-                on_j = closing | (np.einsum("ij,ij->i", m, nominal[mirror[near]]) < 0.0)
-                f_j[near] -= r * on_j[:, None]
+                on_j = closing | (np.einsum("ij,ij->i", m, nominal.take(mirror.take(near), axis=0)) < 0.0)
+                f_j[near] = -(r * on_j[:, None])
     if sp.veer_gain_mps2 > 0.0:
         w2 = np.einsum("ij,ij->i", w, w)
         t_star = np.einsum("ij,ij->i", dp, w) / np.maximum(w2, 1e-12)
         cand = np.flatnonzero((w2 > 0.01) & (t_star > 0.0) & (t_star < sp.veer_horizon_s))
         if len(cand):
-            ts = t_star[cand]
-            miss_v = dp[cand] - ts[:, None] * w[cand]
+            ts = t_star.take(cand)
+            w_c = w.take(cand, axis=0)
+            miss_v = dp.take(cand, axis=0) - ts[:, None] * w_c
             miss = np.sqrt(np.einsum("ij,ij->i", miss_v, miss_v))
             reach = 2.0 * sp.pair_distance_m
-            ok = miss < reach
-            sel = cand[ok]
-            if len(sel):
-                r = right_z(w[sel])
+            ok = np.flatnonzero(miss < reach)
+            if len(ok):
+                sel = cand.take(ok)
+                r = right_z(w_c.take(ok, axis=0))
                 rn = np.sqrt(np.einsum("ij,ij->i", r, r))
-                wgt = (1.0 - miss[ok] / reach) * (1.0 - ts[ok] / sp.veer_horizon_s)
-                flat = rn > 0.5 * np.sqrt(w2[sel])          # mostly horizontal relative motion only
+                wgt = (1.0 - miss.take(ok) / reach) * (1.0 - ts.take(ok) / sp.veer_horizon_s)
+                flat = rn > 0.5 * np.sqrt(w2.take(sel))          # mostly horizontal relative motion only
                 fv = (sp.veer_gain_mps2 * wgt * flat / np.maximum(rn, 1e-12))[:, None] * r
                 f_i[sel] += fv
                 if mirror is not None:

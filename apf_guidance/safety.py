@@ -61,10 +61,13 @@ def sanitize_tracks(pos_m: np.ndarray, vel_mps: np.ndarray | None, absurd_speed_
     pos_m = _points("track positions", pos_m)
     vel = np.zeros_like(pos_m) if vel_mps is None else _points("track velocities", vel_mps, len(pos_m))
     keep = np.isfinite(pos_m).all(axis=1)
-    with np.errstate(invalid="ignore", over="ignore"):
-        speed = np.linalg.norm(vel, axis=1)
-    bad_v = ~(np.isfinite(vel).all(axis=1) & (speed <= absurd_speed_mps))
-    rejected = int(np.sum(~keep | bad_v)) if vel_mps is not None else int(np.sum(~keep))
+    # |v|^2 <= limit^2 is False for NaN and for overflow to inf: no warnings to silence (np.errstate is slow)
+    speed2 = np.einsum("ij,ij->i", vel, vel)
+    bad_v = ~(np.isfinite(vel).all(axis=1) & (speed2 <= absurd_speed_mps * absurd_speed_mps))
+    if keep.all() and not bad_v.any():      # the common case, every track good: no copies (read only)
+        return keep, pos_m, vel, 0
+    rejected = len(keep) - int(np.count_nonzero(keep & ~bad_v)) if vel_mps is not None else len(keep) - int(
+        np.count_nonzero(keep))
     vel = np.where(bad_v[:, None], 0.0, vel)
     return keep, pos_m[keep], vel[keep], rejected
 
@@ -137,9 +140,10 @@ def safe_accelerations(pos_m: np.ndarray, vel_mps: np.ndarray, nominal_mps2: np.
             d2 = pdist(pos, "sqeuclidean") if n_veh >= 2 else np.zeros(0)
             reach = base_reach
             if sp.veer_gain_mps2 > 0:
-                reach = np.maximum(base_reach, (speed[iu] + speed[ju]) * sp.veer_horizon_s + 2.0 * sp.pair_distance_m)
+                reach = np.maximum(base_reach, (speed.take(iu) + speed.take(ju)) * sp.veer_horizon_s
+                                   + 2.0 * sp.pair_distance_m)
             close = np.flatnonzero(d2 < reach * reach)
-            ia, jb = iu[close], ju[close]
+            ia, jb = iu.take(close), ju.take(close)
         else:
             ia, jb = pairs_within(pos, pair_query)
         mirror = jb
@@ -171,33 +175,32 @@ def safe_accelerations(pos_m: np.ndarray, vel_mps: np.ndarray, nominal_mps2: np.
         thr_pos, thr_vel, thr_rad = np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
 
     # nominal shaping: deadlock breaking, then no acceleration along a threat's heading inside its tube
-    dp = pos_o[jb] - pos[ia]
-    w_rel = vel[ia] - vel_o[jb]
+    # (ndarray.take rather than fancy indexing: the same rows, several times faster for small arrays)
+    dp = pos_o.take(jb, axis=0) - pos.take(ia, axis=0)
+    w_rel = vel.take(ia, axis=0) - vel_o.take(jb, axis=0)
     d_pair = np.sqrt(np.einsum("ij,ij->i", dp, dp))
     shaped = (stuck(ia, mirror, d_pair, vel, nominal, a_max, sp)
               + shaping(ia, mirror, dp, w_rel, d_pair, nominal, n_veh, sp))
-    rows = Rows([], [], [], [], [])
+    rows = Rows()
     strip = threat_rows(rows, pos, vel, thr_pos, thr_vel, thr_rad, sp, a_brake, v_max)
-    ahead = np.einsum("ij,ij->i", shaped, strip)
-    shaped = shaped - np.maximum(ahead, 0.0)[:, None] * strip
+    if strip is not None:
+        ahead = np.einsum("ij,ij->i", shaped, strip)
+        shaped = shaped - np.maximum(ahead, 0.0)[:, None] * strip
     nrm = np.linalg.norm(shaped, axis=1, keepdims=True)
     shaped = shaped * np.minimum(1.0, a_max / np.maximum(nrm, 1e-300))
 
     # barriers
     if len(ia):
         close = np.flatnonzero(d_pair < pair_reach)
-        if mirror is None:
-            pair_rows(rows, ia[close], -dp[close], w_rel[close], d_pair[close], sp, a_brake)
-        else:
-            pair_rows(rows, np.concatenate([ia[close], mirror[close]]), np.concatenate([-dp[close], dp[close]]),
-                       np.concatenate([w_rel[close], -w_rel[close]]), np.tile(d_pair[close], 2), sp, a_brake)
+        pair_rows(rows, ia.take(close), -dp.take(close, axis=0), w_rel.take(close, axis=0), d_pair.take(close),
+                  sp, a_brake, None if mirror is None else mirror.take(close))
     static_reach = sp.obstacle_margin_m + v_max**2 / (2.0 * a_brake) + sp.extra_range_m
     obstacle_rows(rows, pos, vel, obstacles, static_reach, sp, a_brake)
     fence = _fence_bounds(geofence)
     if fence is not None:
         geofence_rows(rows, pos, vel, fence[0], fence[1],
                        sp.geofence_margin_m + v_max**2 / (2.0 * a_brake) + sp.extra_range_m, sp, a_brake)
-    owner, g, b, h, weight = rows.arrays()
+    owner, g, b, h, weight = rows.arrays(sp.kappa_per_s, a_brake)
 
     accel = shaped.copy()
     active = np.zeros(n_veh, dtype=int)
@@ -206,7 +209,7 @@ def safe_accelerations(pos_m: np.ndarray, vel_mps: np.ndarray, nominal_mps2: np.
     count = np.bincount(owner, minlength=n_veh) if len(owner) else np.zeros(n_veh, dtype=int)
     if len(owner):
         np.minimum.at(min_h, owner, h)
-        slack = b - np.einsum("ij,ij->i", g, shaped[owner])
+        slack = b - np.einsum("ij,ij->i", g, shaped.take(owner, axis=0))
         violated = slack < 0.0
         active = np.bincount(owner[violated], minlength=n_veh)
         solve = np.flatnonzero(active > 0)

@@ -17,18 +17,18 @@ from __future__ import annotations
 
 import numpy as np
 
-from .barriers import HARD_SURFACE_M, Rows, barrier_row, right_of, unit_rows
+from .barriers import HARD_SURFACE_M, Rows, right_of, unit_rows
 from .safety_params import SafetyParams
 
 
 def threat_rows(rows: Rows, pos, vel, thr_pos, thr_vel, thr_rad, sp: SafetyParams, a_brake: float,
                  v_max: float) -> np.ndarray:
     """Threat barriers; returns the (vehicle, threat-heading) pairs inside the tube horizon, for the nominal
-    shaping: an (N,3) array of the heading to strip from the nominal (zero where none)."""
+    shaping: an (N,3) array of the heading to strip from the nominal (zero where none), or None when no
+    vehicle is near a threat (nothing to strip)."""
     n_veh = len(pos)
-    strip = np.zeros((n_veh, 3))
     if not len(thr_pos):
-        return strip
+        return None
     speed_t = np.linalg.norm(thr_vel, axis=1)
     reach = (sp.threat_margin_m + (speed_t + v_max) ** 2 / (2.0 * a_brake) + sp.extra_range_m
              + thr_rad)                                              # (M,)
@@ -44,7 +44,7 @@ def threat_rows(rows: Rows, pos, vel, thr_pos, thr_vel, thr_rad, sp: SafetyParam
     near = np.where(in_tube, lat_d - thr_rad[None, :] <= reach[None, :], dist - thr_rad[None, :] <= reach[None, :])
     i, m = np.nonzero(near)
     if not len(i):
-        return strip
+        return None
     tube = in_tube[i, m]
     w = vel[i] - thr_vel[m]
     u = u_t[m]
@@ -62,11 +62,12 @@ def threat_rows(rows: Rows, pos, vel, thr_pos, thr_vel, thr_rad, sp: SafetyParam
     rdot = np.einsum("ij,ij->i", n, w)
     w_perp = np.where(tube[:, None], w - np.einsum("ij,ij->i", w, u)[:, None] * u, w)
     curv = (np.einsum("ij,ij->i", w_perp, w_perp) - rdot * rdot) / centre
-    g, b, h = barrier_row(n, rho, rdot, curv, sp.threat_margin_m, HARD_SURFACE_M + sp.hard_margin_m, a_brake, sp.kappa_per_s, 1.0,
-                          a_brake)
-    rows.add(i, g, b, h, 2.0 / np.maximum(rho - sp.threat_margin_m, 0.05))
+    rows.add(i, n, rho, rdot, curv, sp.threat_margin_m, HARD_SURFACE_M + sp.hard_margin_m, a_brake, 1.0, 2.0)
     # Nominal shaping: inside the tube's lateral reach, do not accelerate along the threat's heading.
     close = tube & (rho <= sp.threat_margin_m + reach[m])
+    if not close.any():
+        return None
+    strip = np.zeros((n_veh, 3))
     strip[i[close]] = u[close]
     return strip
 
