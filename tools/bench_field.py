@@ -8,11 +8,14 @@
 (d) the field beside field + safety layer (``method.command("safe")``: what ``method: safe`` costs per step)
     on the same inputs with velocities ~N(0, 0.5) m/s and the geofence of hundred_uavs.yaml, interleaved in
     one loop, CPU time (time.process_time); N = 1 is one node with the other 99 UAVs as its neighbours.
+    ``--ref REV`` times another git revision's field + safety (its package exported to a temporary
+    directory under another name) in the same loop: before/after medians and their ratio.
 
 Medians of ``--repeats`` runs, wall clock (time.perf_counter) for (a)-(c), single process.
 
     python tools/bench_field.py                 # about a minute
     python tools/bench_field.py --only-safety   # (d) alone
+    python tools/bench_field.py --only-safety --repeats 30 --ref main   # (d), this tree beside main
 """
 
 from __future__ import annotations
@@ -61,8 +64,26 @@ def cluster_inputs(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.nd
     return pos, vel, goal, threats
 
 
-def safety_line(n: int, sc, repeats: int) -> str:
-    """(d): one step of the field and of field + safety layer, interleaved, CPU-time medians."""
+def _ref_command(rev: str, tmp: str):
+    """``method.command`` of the package as it was at git revision ``rev`` (exported under another name, so
+    both run in this process, interleaved)."""
+    import importlib
+    import io
+    import subprocess
+    import tarfile
+
+    blob = subprocess.run(["git", "-C", str(ROOT), "archive", rev, "apf_guidance"], check=True,
+                          capture_output=True).stdout
+    with tarfile.open(fileobj=io.BytesIO(blob)) as tar:
+        tar.extractall(tmp, filter="data")
+    Path(tmp, "apf_guidance").rename(Path(tmp, "apf_guidance_ref"))
+    sys.path.insert(0, tmp)
+    return importlib.import_module("apf_guidance_ref.method").command
+
+
+def safety_line(n: int, sc, repeats: int, ref_command=None) -> str:
+    """(d): one step of the field and of field + safety layer, interleaved, CPU-time medians; with
+    ``ref_command`` (another revision's ``method.command``) that one too, in the same loop."""
     from apf_guidance.method import command
 
     p = sc.params
@@ -75,19 +96,41 @@ def safety_line(n: int, sc, repeats: int) -> str:
         pos, vel, goal = pos[:1], vel[:1], goal[:1]
     field = partial(accelerations, pos, vel, goal, p, sc.obstacles, thr, kw.get("others_m"), kw.get("self_ids"),
                     kw.get("others_ids"))
-    safe = partial(command, "safe", pos, vel, goal, p, sc.obstacles, thr, tv, sc.geofence, sc.safety, **kw)
-    t_f, t_s = [], []
+    args = ("safe", pos, vel, goal, p, sc.obstacles, thr, tv, sc.geofence, sc.safety)
+    safe = partial(command, *args, **kw)
+    steps = [field, safe] + ([partial(ref_command, *args, **kw)] if ref_command is not None else [])
+    for step in steps:
+        step()                                                   # warm-up (caches, first-call costs)
+    times: list[list[float]] = [[] for _ in steps]
     for _ in range(repeats):
-        t0 = time.process_time()
-        field()
-        t1 = time.process_time()
-        safe()
-        t2 = time.process_time()
-        t_f.append(t1 - t0)
-        t_s.append(t2 - t1)
-    f, s = statistics.median(t_f) * 1e3, statistics.median(t_s) * 1e3
-    p99 = float(np.percentile(t_s, 99)) * 1e3
-    return f"{'1 (+99)' if n == 1 else n:>8} {f:9.3f} {s:8.3f} {s / f:6.1f} {p99:11.3f}"
+        for step, t in zip(steps, times, strict=True):
+            t0 = time.process_time()
+            step()
+            t.append(time.process_time() - t0)
+    med = [statistics.median(t) * 1e3 for t in times]
+    p99 = [float(np.percentile(t, 99)) * 1e3 for t in times]
+    line = f"{'1 (+99)' if n == 1 else n:>8} {med[0]:9.3f} {med[1]:8.3f} {med[1] / med[0]:6.1f} {p99[1]:11.3f}"
+    if ref_command is not None:
+        line += f" {med[2]:9.3f} {p99[2]:10.3f} {med[1] / med[2]:9.2f}"
+    return line
+
+
+def safety_table(args, sc) -> None:
+    """(d) for every ``--safety-sizes`` N, with ``--ref`` side by side."""
+    import tempfile
+
+    head = f"{'N':>8s} {'field_ms':>9s} {'safe_ms':>8s} {'ratio':>6s} {'safe_p99_ms':>11s}"
+    with tempfile.TemporaryDirectory() as tmp:
+        ref = None
+        if args.ref:
+            ref = _ref_command(args.ref, tmp)
+            head += f" {'ref_safe':>9s} {'ref_p99':>10s} {'safe/ref':>9s}"
+        print("(d) field vs field + safety layer per step, CPU ms (medians), interleaved"
+              + (f"; ref = {args.ref} in the same loop" if ref else ""))
+        print(head)
+        for n in args.safety_sizes:
+            reps = max(20, args.repeats * 10)
+            print(safety_line(n, sc, reps if n < 1000 else max(20, reps // 10), ref), flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -95,18 +138,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--sizes", type=int, nargs="+", default=[9, 100, 1000, 10000])
     ap.add_argument("--reference-max-n", type=int, default=1000, help="skip the slow reference above this N")
-    ap.add_argument("--safety-sizes", type=int, nargs="+", default=[1, 9, 100], help="(d): 1 = one node + 99")
+    ap.add_argument("--safety-sizes", type=int, nargs="+", default=[1, 9, 100, 1000],
+                    help="(d): 1 = one node + 99 (N >= 1000: a tenth of the repeats)")
     ap.add_argument("--only-safety", action="store_true", help="run (d) alone")
+    ap.add_argument("--ref", metavar="REV", help="(d): also time field + safety of git revision REV (e.g. main) "
+                    "in the same loop, and print the ratio")
     args = ap.parse_args(argv)
     print(f"python {platform.python_version()}, numpy {np.__version__}, {os.cpu_count()} CPUs, "
           f"OPENBLAS_CORETYPE={os.environ.get('OPENBLAS_CORETYPE', '(unset)')}; medians of {args.repeats}")
 
     sc = load_scenario(ROOT / "configs" / "hundred_uavs.yaml")
     if args.only_safety:
-        print("(d) field vs field + safety layer per step, CPU ms (medians), interleaved")
-        print(f"{'N':>8s} {'field_ms':>9s} {'safe_ms':>8s} {'ratio':>6s} {'safe_p99_ms':>11s}")
-        for n in args.safety_sizes:
-            print(safety_line(n, sc, max(20, args.repeats * 10)))
+        safety_table(args, sc)
         return 0
     rollout(sc, steps=50, record=False)                                   # warm-up
     for record in (False, True):
@@ -114,10 +157,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"(a) hundred_uavs, 100 UAVs x 1500 steps, record={record}: {t:.3f} s wall "
               f"({t / 1500 * 1e3:.3f} ms/step)")
 
-    print("(d) field vs field + safety layer per step, CPU ms (medians), interleaved")
-    print(f"{'N':>8s} {'field_ms':>9s} {'safe_ms':>8s} {'ratio':>6s} {'safe_p99_ms':>11s}")
-    for n in args.safety_sizes:
-        print(safety_line(n, sc, max(20, args.repeats * 10)))
+    safety_table(args, sc)
 
     print("(b,c) one field step (field.accelerations) vs the per-pair reference")
     print(f"{'N':>7s} {'field_ms':>9s} {'reference_ms':>13s} {'ratio':>7s} {'max|d raw|':>11s} {'max|d cmd|':>11s}"
