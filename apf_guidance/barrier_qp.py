@@ -23,7 +23,6 @@ from itertools import combinations
 
 import numpy as np
 
-from .barriers import unit_rows
 from .params import ApfParams
 from .safety_params import SafetyParams
 
@@ -149,7 +148,8 @@ def solve_rows(solve, owner, g, b, weight, slack, shaped, vel, sp: SafetyParams,
     bp[row_of[keep], rank[keep]] = bs[keep]
     # the velocity half-space v_hat . a <= (v_max - |v|)/T (the exact ball is applied afterwards)
     v = vel[solve]
-    v_hat, v_norm = unit_rows(v)
+    v_norm = np.linalg.norm(v, axis=1)
+    v_hat = np.where(v_norm[:, None] > 0.0, v / np.where(v_norm > 0.0, v_norm, 1.0)[:, None], 0.0)
     gp[:, k] = v_hat
     bp[:, k] = np.where(v_norm > 0, (params.v_max_mps - v_norm) / params.dt_s, 1.0)
     a_nom = shaped[solve]

@@ -19,6 +19,7 @@ import numpy as np
 from .safety_params import SafetyParams
 
 _JAM_FACTOR = 1.25     # a neighbour closer than this x D makes a jam (packed rings sit at ~0.6 D)
+_RIGHT = np.array([-1.0, 1.0])    # z_down x (n, e, d) = (-e, n, 0): (e, n) = v[:, 1::-1] times this
 
 
 def right_z(v: np.ndarray) -> np.ndarray:
@@ -41,9 +42,10 @@ def shaping(ia, mirror, dp, w, d, nominal, n_veh: int, sp: SafetyParams) -> np.n
     out = np.zeros((n_veh, 3))
     if not len(ia):
         return out
-    # ndarray.take rather than fancy indexing throughout: the same rows, several times faster at this size
-    f_i = np.zeros((len(ia), 3))
-    f_j = np.zeros((len(ia), 3)) if mirror is not None else None
+    # Every term is horizontal (right of something, z_down x .): north and east only. ndarray.take rather
+    # than fancy indexing throughout: the same rows, several times faster at these sizes.
+    f_i = np.zeros((len(ia), 2))
+    f_j = np.zeros((len(ia), 2)) if mirror is not None else None
     if sp.rotation_gain_mps2 > 0.0:
         near = np.flatnonzero((d < sp.rotation_range_m) & (d > 0.0))
         if len(near):
@@ -52,7 +54,7 @@ def shaping(ia, mirror, dp, w, d, nominal, n_veh: int, sp: SafetyParams) -> np.n
             closing = np.einsum("ij,ij->i", m, w.take(near, axis=0)) > 0.05
             wgt = np.clip((sp.rotation_range_m - d_n) / max(sp.rotation_range_m - sp.pair_distance_m, 1e-6),
                           0.0, 1.0) * sp.rotation_gain_mps2
-            r = right_z(m) * wgt[:, None]
+            r = m[:, 1::-1] * (_RIGHT * wgt[:, None])                # z_down x m, horizontal part
             on_i = closing | (np.einsum("ij,ij->i", m, nominal.take(ia.take(near), axis=0)) > 0.0)
             f_i[near] = r * on_i[:, None]
             if mirror is not None:
@@ -71,7 +73,7 @@ def shaping(ia, mirror, dp, w, d, nominal, n_veh: int, sp: SafetyParams) -> np.n
             ok = np.flatnonzero(miss < reach)
             if len(ok):
                 sel = cand.take(ok)
-                r = right_z(w_c.take(ok, axis=0))
+                r = w_c.take(ok, axis=0)[:, 1::-1] * _RIGHT             # z_down x w, horizontal part
                 rn = np.sqrt(np.einsum("ij,ij->i", r, r))
                 wgt = (1.0 - miss.take(ok) / reach) * (1.0 - ts.take(ok) / sp.veer_horizon_s)
                 flat = rn > 0.5 * np.sqrt(w2.take(sel))          # mostly horizontal relative motion only

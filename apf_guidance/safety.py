@@ -118,7 +118,8 @@ def safe_accelerations(pos_m: np.ndarray, vel_mps: np.ndarray, nominal_mps2: np.
     rejected_n = 0
     pair_reach = sp.pair_distance_m + (2.0 * v_max) ** 2 / (2.0 * 2.0 * a_brake) + sp.extra_range_m
     # a collision course within the veer horizon needs d < closing speed * T + 2 D
-    v_top = float(np.sqrt(np.max(np.einsum("ij,ij->i", vel, vel)))) if n_veh else 0.0
+    speed = np.sqrt(np.einsum("ij,ij->i", vel, vel))
+    v_top = float(speed.max()) if n_veh else 0.0
     if others_m is not None and np.size(others_vel_mps):
         ov = np.asarray(others_vel_mps, dtype=float).reshape(-1, 3)
         ov = ov[np.isfinite(ov).all(axis=1)]
@@ -129,7 +130,6 @@ def safe_accelerations(pos_m: np.ndarray, vel_mps: np.ndarray, nominal_mps2: np.
     veer_reach = v_top * sp.veer_horizon_s + 2.0 * sp.pair_distance_m if sp.veer_gain_mps2 > 0 else 0.0
     pair_query = max(pair_reach, sp.rotation_range_m, veer_reach)
     mirror = None
-    speed = np.sqrt(np.einsum("ij,ij->i", vel, vel))
     base_reach = max(pair_reach, sp.rotation_range_m)
     if others_m is None:           # the cluster: undirected pairs i < j, mirrored where needed
         pos_o, vel_o = pos, vel

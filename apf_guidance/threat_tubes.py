@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .barriers import HARD_SURFACE_M, Rows, right_of, unit_rows
+from .barriers import HARD_SURFACE_M, Rows, right_of
 from .safety_params import SafetyParams
 
 
@@ -45,26 +45,30 @@ def threat_rows(rows: Rows, pos, vel, thr_pos, thr_vel, thr_rad, sp: SafetyParam
     i, m = np.nonzero(near)
     if not len(i):
         return None
-    tube = in_tube[i, m]
-    w = vel[i] - thr_vel[m]
-    u = u_t[m]
-    # sphere rows (behind, or slow threats)
-    dp = dp_all[i, m]
-    n_s, d_s = unit_rows(dp)
+    flat = i * len(thr_pos) + m                                      # (vehicle, threat) in the (N,M) arrays
+    tube = in_tube.take(flat)
+    w = vel.take(i, axis=0) - thr_vel.take(m, axis=0)
+    u = u_t.take(m, axis=0)
+    # sphere rows (behind, or slow threats); the distances are those computed above
+    dp = dp_all.reshape(-1, 3).take(flat, axis=0)
+    d_s = dist.take(flat)
+    n_s = np.where(d_s[:, None] > 0.0, dp / np.where(d_s > 0.0, d_s, 1.0)[:, None], 0.0)
     d_s = np.maximum(d_s, 1e-9)
-    n_l, d_l = unit_rows(lat_all[i, m])
+    lat = lat_all.reshape(-1, 3).take(flat, axis=0)
+    d_l = lat_d.take(flat)
+    n_l = np.where(d_l[:, None] > 0.0, lat / np.where(d_l > 0.0, d_l, 1.0)[:, None], 0.0)
     on_axis = tube & (d_l < 1e-9)
     if on_axis.any():
         n_l[on_axis] = right_of(u[on_axis])
     n = np.where(tube[:, None], n_l, n_s)
     centre = np.where(tube, np.maximum(d_l, 1e-9), d_s)
-    rho = centre - thr_rad[m]
+    rho = centre - thr_rad.take(m)
     rdot = np.einsum("ij,ij->i", n, w)
     w_perp = np.where(tube[:, None], w - np.einsum("ij,ij->i", w, u)[:, None] * u, w)
     curv = (np.einsum("ij,ij->i", w_perp, w_perp) - rdot * rdot) / centre
     rows.add(i, n, rho, rdot, curv, sp.threat_margin_m, HARD_SURFACE_M + sp.hard_margin_m, a_brake, 1.0, 2.0)
     # Nominal shaping: inside the tube's lateral reach, do not accelerate along the threat's heading.
-    close = tube & (rho <= sp.threat_margin_m + reach[m])
+    close = tube & (rho <= sp.threat_margin_m + reach.take(m))
     if not close.any():
         return None
     strip = np.zeros((n_veh, 3))
