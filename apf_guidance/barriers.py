@@ -141,20 +141,35 @@ def pair_rows(rows: Rows, ia, dp, dv, d, sp: SafetyParams, a_brake: float, mirro
              sp.neighbour_share, 1.0)
 
 
+def box_gap2(lo: np.ndarray, hi: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Squared distance from each point (M,k) to the box [lo, hi] (k,): a lower bound on its distance to
+    anything inside the box (here: the vehicles), for skipping a stage when nothing is near."""
+    gap = np.maximum(np.maximum(lo - points, points - hi), 0.0)
+    return np.einsum("ij,ij->i", gap, gap)
+
+
 def obstacle_rows(rows: Rows, pos, vel, obstacles: ObstacleSet, reach_m: float, sp: SafetyParams,
                    a_brake: float) -> None:
     """Barriers of every (vehicle, obstacle) with clearance <= ``reach_m``, by vehicle then obstacle
-    (spheres first). Clearances of all pairs first (a few array operations), normals only where needed."""
-    if not len(obstacles):
+    (spheres first). Spheres, or cylinders, none of which is within reach of the vehicles' bounding box are
+    skipped; otherwise the clearances of all pairs (a few array operations), normals only where needed."""
+    if not len(obstacles) or not len(pos):
         return
     sph, cyl = obstacles.spheres, obstacles.cylinders
-    n_s = len(sph)
+    lo, hi = pos.min(axis=0), pos.max(axis=0)
+    pad = reach_m * (1.0 + 1e-9) + 1e-9                # conservative: rounding never drops a row
+    use_s = len(sph) and bool((box_gap2(lo, hi, sph.centres_m) <= (sph.radii_m + pad) ** 2).any())
+    use_c = len(cyl) and bool(((box_gap2(lo[:2], hi[:2], cyl.axes_ne_m) <= (cyl.radii_m + pad) ** 2)
+                               & (hi[2] >= cyl.tops_down_m - pad) & (lo[2] <= cyl.bottoms_down_m + pad)).any())
+    if not (use_s or use_c):
+        return
+    n_s = len(sph) if use_s else 0
     rhos = []
-    if n_s:
+    if use_s:
         diff_s = pos[:, None, :] - sph.centres_m[None, :, :]
         dist_s = np.linalg.norm(diff_s, axis=2)
         rhos.append(dist_s - sph.radii_m[None, :])
-    if len(cyl):
+    if use_c:
         horiz = pos[:, None, :2] - cyl.axes_ne_m[None, :, :]
         r_h = np.linalg.norm(horiz, axis=2)
         dh = np.maximum(r_h - cyl.radii_m[None, :], 0.0)

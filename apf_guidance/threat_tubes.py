@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .barriers import HARD_SURFACE_M, Rows, right_of
+from .barriers import HARD_SURFACE_M, Rows, box_gap2, right_of
 from .safety_params import SafetyParams
 
 
@@ -33,6 +33,11 @@ def threat_rows(rows: Rows, pos, vel, thr_pos, thr_vel, thr_rad, sp: SafetyParam
     reach = (sp.threat_margin_m + (speed_t + v_max) ** 2 / (2.0 * a_brake) + sp.extra_range_m
              + thr_rad)                                              # (M,)
     along_max = speed_t * sp.threat_horizon_s + reach
+    # A vehicle near a threat is within along_max + reach + radius of its centre (tube or sphere): skip the
+    # stage when no threat is that close to the vehicles' bounding box.
+    far = (along_max + reach + thr_rad) * (1.0 + 1e-9) + 1e-9
+    if not (box_gap2(pos.min(axis=0), pos.max(axis=0), thr_pos) <= far * far).any():
+        return None
     dp_all = pos[:, None, :] - thr_pos[None, :, :]                   # (N,M,3)
     dist = np.linalg.norm(dp_all, axis=2)
     moving = speed_t > sp.threat_min_speed_mps

@@ -5,7 +5,8 @@ The inputs: bench_field (d)'s generator (``tools/bench_field.cluster_inputs``, v
 seven obstacles and geofence of configs/hundred_uavs.yaml, two threats) for N = 1 (a node with 99
 neighbours), 9, 100 and 300 (the k-d tree path); a dense antipodal swap (violated barriers, the
 enumeration, the infeasible fallback, jams, a coincident pair); a threat crossing a formation (tubes, a UAV
-exactly on a threat's path, a slow threat); a node with bad neighbour and threat tracks; the swap again
+exactly on a threat's path, a slow threat); vehicles beside, above and inside the scenario's cylinders and
+at a sphere's centre, and one far from everything; a node with bad neighbour and threat tracks; the swap again
 with other gains (hard margin, no veer, no stuck turn, 4 m/s^2). Inputs and outputs are stored together in
 ``data/safety_equivalence.npz``; the scenario's obstacles and parameters are stored with them, so the file
 does not depend on the configs.
@@ -136,6 +137,13 @@ def make_cases() -> dict[str, dict]:
         geofence=(np.array([-5.0, -5.0, -30.0]), np.array([8.0, 20.0, 0.0])))
     add("threat_no_velocity", pos, vel, rng.normal(0, 2.0, (9, 3)), thr, None)
 
+    # around the scenario's cylinders and a sphere: beside, above the top, inside one (the depth case)
+    pos = np.array([[22.5, 13.9, -10.0], [24.6, 16.2, -12.0], [22.5, 16.2, -26.0], [22.9, 16.4, -8.0],
+                    [23.5, -13.4, -20.0], [20.0, -7.6, -10.0], [20.0, -9.2, -10.0], [5.0, 0.0, -10.0]])
+    vel = rng.normal(0, 0.8, (8, 3))
+    add("obstacles_near", pos, vel, rng.normal(0, 3.0, (8, 3)))
+    add("obstacles_far", pos[7:] + [0.0, 0.0, -60.0], vel[7:], rng.normal(0, 3.0, (1, 3)))
+
     # a node (N = 1) with bad tracks: a NaN neighbour, an absurdly fast one, its own track, bad threats
     pos, vel, goal, thr = cluster_inputs(30, seed=3)
     vel = 0.5 * vel
@@ -212,6 +220,7 @@ def test_frozen_file_covers_the_cases():
     assert out["swap_packed"]["infeasible"].any() and out["swap_dense"]["active"].max() >= 2
     assert out["node_bad_tracks"]["rejected_neighbours"] > 0 and out["node_bad_tracks"]["rejected_threats"] > 0
     assert len(out["threat_cross"]["barrier_owner"]) > 0
+    assert len(np.unique(out["obstacles_near"]["barrier_owner"])) >= 6
 
 
 @pytest.mark.parametrize("name", sorted(CASES))
