@@ -27,7 +27,7 @@ def threat_rows(rows: Rows, pos, vel, thr_pos, thr_vel, thr_rad, sp: SafetyParam
     shaping: an (N,3) array of the heading to strip from the nominal (zero where none), or None when no
     vehicle is near a threat (nothing to strip)."""
     n_veh = len(pos)
-    if not len(thr_pos):
+    if not len(thr_pos) or not n_veh:
         return None
     speed_t = np.linalg.norm(thr_vel, axis=1)
     reach = (sp.threat_margin_m + (speed_t + v_max) ** 2 / (2.0 * a_brake) + sp.extra_range_m

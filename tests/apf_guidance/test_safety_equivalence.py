@@ -1,15 +1,15 @@
 """The safety layer's outputs are frozen: ``safe_accelerations`` on seeded inputs must reproduce the outputs
 that main's code (commit f6b70bf, before the layer was made cheaper per call) gave for them.
 
-The inputs: bench_field (d)'s generator (``tools/bench_field.cluster_inputs``, velocities x 0.5, the
-seven obstacles and geofence of configs/hundred_uavs.yaml, two threats) for N = 1 (a node with 99
-neighbours), 9, 100 and 300 (the k-d tree path); a dense antipodal swap (violated barriers, the
-enumeration, the infeasible fallback, jams, a coincident pair); a threat crossing a formation (tubes, a UAV
-exactly on a threat's path, a slow threat); vehicles beside, above and inside the scenario's cylinders and
-at a sphere's centre, and one far from everything; a node with bad neighbour and threat tracks; the swap again
-with other gains (hard margin, no veer, no stuck turn, 4 m/s^2). Inputs and outputs are stored together in
-``data/safety_equivalence.npz``; the scenario's obstacles and parameters are stored with them, so the file
-does not depend on the configs.
+The inputs: bench_field (d)'s generator (``tools/bench_field.cluster_inputs``, velocities x 0.5, the seven
+obstacles and geofence of configs/hundred_uavs.yaml, two threats) for N = 1 (a node with 99 neighbours), 9,
+100 and 300 (the k-d tree path); a dense antipodal swap (violated barriers, the enumeration, the infeasible
+fallback, jams, a coincident pair); a threat crossing a formation (tubes, a UAV exactly on a threat's path, a
+slow threat); vehicles beside, above and inside the scenario's cylinders and at a sphere's centre, and one far
+from everything; a node with bad neighbour and threat tracks; 12 random scenes (no vehicle at all in one); the
+swap again with other gains (hard margin, no veer, no stuck turn, 4 m/s^2). Inputs and outputs are stored
+together in ``data/safety_equivalence.npz``; the scenario's obstacles and parameters are stored with them, so
+the file does not depend on the configs.
 
 The file was written by this module's generator with main's code on the path, before the change:
 
@@ -159,6 +159,28 @@ def make_cases() -> dict[str, dict]:
         np.array([0]), np.arange(30))
     add("node_no_neighbours", pos[:1], vel[:1], rng.normal(0, 3.0, (1, 3)), None, None,
         np.zeros((0, 3)), np.zeros((0, 3)))
+
+    # random scenes: up to 30 vehicles, spheres, cylinders, threats, a geofence, other gains; some a node
+    for k in range(12):
+        n = int(rng.integers(0, 30)) if k else 0
+        box = rng.uniform(2, 15)
+        pos = rng.uniform(-box, box, (n, 3))
+        pos[:, 2] = -10 + rng.uniform(-3, 3, n)
+        vel = rng.normal(0, rng.uniform(0.1, 2), (n, 3))
+        nom = rng.normal(0, rng.uniform(0.5, 8), (n, 3))
+        ns, nc, nt = rng.integers(0, 4), rng.integers(0, 3), rng.integers(1, 3)
+        obst = ObstacleSet(Spheres(rng.uniform(-box, box, (ns, 3)) * [1, 1, 0] + [0, 0, -10], rng.uniform(0.3, 2, ns)),
+                           Cylinders(rng.uniform(-box, box, (nc, 2)), rng.uniform(0.3, 2, nc),
+                                     rng.uniform(-20, -8, nc), np.zeros(nc)))
+        thr = Spheres(rng.uniform(-box, box, (nt, 3)) * [1, 1, 0] + [0, 0, -10], rng.uniform(0.2, 1, nt))
+        fence = (np.array([-box, -box, -15.0]) * rng.uniform(0.5, 1.2), np.array([box, box, 0.0]) * rng.uniform(0.5, 1.2))
+        p = dict(params_d, a_max_mps2=float(rng.choice([4.0, 9.8])))
+        s = dict(safety_d, hard_margin_m=float(rng.choice([0.0, 0.2])), veer_gain_mps2=float(rng.choice([0.0, 2.0])))
+        if n > 1 and k % 3 == 0:      # the node path: the first vehicle against all (its own track included)
+            add(f"random_{k}", pos[:1], vel[:1], nom[:1], thr, rng.normal(0, 2, (nt, 3)), pos, vel, np.array([0]),
+                np.arange(n), p=p, s=s, obst=obst, geofence=fence)
+        else:
+            add(f"random_{k}", pos, vel, nom, thr, rng.normal(0, 2, (nt, 3)), p=p, s=s, obst=obst, geofence=fence)
     return cases
 
 
