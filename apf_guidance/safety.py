@@ -57,7 +57,8 @@ def sanitize_tracks(pos_m: np.ndarray, vel_mps: np.ndarray | None, absurd_speed_
     """Tracks (K,3) of other vehicles or threats as the layer uses them: ``(keep, pos, vel, rejected)``.
 
     A row whose position is not finite is dropped (``keep`` False); one whose velocity is missing, not finite
-    or faster than ``absurd_speed_mps`` keeps its position with velocity zero. ``rejected`` counts both."""
+    or faster than ``absurd_speed_mps`` keeps its position with velocity zero. ``rejected`` counts both.
+    When every track is good, pos and vel are the inputs themselves (no copies): read them only."""
     pos_m = _points("track positions", pos_m)
     vel = np.zeros_like(pos_m) if vel_mps is None else _points("track velocities", vel_mps, len(pos_m))
     keep = np.isfinite(pos_m).all(axis=1)
