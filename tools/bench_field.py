@@ -7,7 +7,8 @@
     ratio and the max abs difference of the accelerations (raw and limited);
 (d) the field beside field + safety layer (``method.command("safe")``: what ``method: safe`` costs per step)
     on the same inputs with velocities ~N(0, 0.5) m/s and the geofence of hundred_uavs.yaml, interleaved in
-    one loop, CPU time (time.process_time); N = 1 is one node with the other 99 UAVs as its neighbours.
+    one loop, CPU time (time.process_time); N = 1 is one node with the other 99 UAVs as its neighbours,
+    "100 (+100)" the 100 UAVs as rows against a track list of all 100 (the many-node process's batch).
     ``--ref REV`` times another git revision's field + safety (its package exported to a temporary
     directory under another name) in the same loop: before/after medians and their ratio.
 
@@ -81,9 +82,11 @@ def _ref_command(rev: str, tmp: str):
     return importlib.import_module("apf_guidance_ref.method").command
 
 
-def safety_line(n: int, sc, repeats: int, ref_command=None) -> str:
+def safety_line(n: int, sc, repeats: int, ref_command=None, tracks: bool = False) -> str:
     """(d): one step of the field and of field + safety layer, interleaved, CPU-time medians; with
-    ``ref_command`` (another revision's ``method.command``) that one too, in the same loop."""
+    ``ref_command`` (another revision's ``method.command``) that one too, in the same loop. ``tracks``: the
+    N vehicles as rows against a neighbour list of all N with their ids (the many-node process's batch)
+    instead of as each other's neighbours (the roll-out)."""
     from apf_guidance.method import command
 
     p = sc.params
@@ -94,6 +97,8 @@ def safety_line(n: int, sc, repeats: int, ref_command=None) -> str:
     if n == 1:
         kw = {"others_m": pos, "others_vel_mps": vel, "self_ids": np.array([0]), "others_ids": np.arange(100)}
         pos, vel, goal = pos[:1], vel[:1], goal[:1]
+    elif tracks:
+        kw = {"others_m": pos, "others_vel_mps": vel, "self_ids": np.arange(n), "others_ids": np.arange(n)}
     field = partial(accelerations, pos, vel, goal, p, sc.obstacles, thr, kw.get("others_m"), kw.get("self_ids"),
                     kw.get("others_ids"))
     args = ("safe", pos, vel, goal, p, sc.obstacles, thr, tv, sc.geofence, sc.safety)
@@ -109,7 +114,8 @@ def safety_line(n: int, sc, repeats: int, ref_command=None) -> str:
             t.append(time.process_time() - t0)
     med = [statistics.median(t) * 1e3 for t in times]
     p99 = [float(np.percentile(t, 99)) * 1e3 for t in times]
-    line = f"{'1 (+99)' if n == 1 else n:>8} {med[0]:9.3f} {med[1]:8.3f} {med[1] / med[0]:6.1f} {p99[1]:11.3f}"
+    label = "1 (+99)" if n == 1 else f"{n} (+{n})" if tracks else str(n)
+    line = f"{label:>10} {med[0]:9.3f} {med[1]:8.3f} {med[1] / med[0]:6.1f} {p99[1]:11.3f}"
     if ref_command is not None:
         line += f" {med[2]:9.3f} {p99[2]:10.3f} {med[1] / med[2]:9.2f}"
     return line
@@ -119,7 +125,7 @@ def safety_table(args, sc) -> None:
     """(d) for every ``--safety-sizes`` N, with ``--ref`` side by side."""
     import tempfile
 
-    head = f"{'N':>8s} {'field_ms':>9s} {'safe_ms':>8s} {'ratio':>6s} {'safe_p99_ms':>11s}"
+    head = f"{'N':>10s} {'field_ms':>9s} {'safe_ms':>8s} {'ratio':>6s} {'safe_p99_ms':>11s}"
     with tempfile.TemporaryDirectory() as tmp:
         ref = None
         if args.ref:
@@ -131,6 +137,8 @@ def safety_table(args, sc) -> None:
         for n in args.safety_sizes:
             reps = max(20, args.repeats * 10)
             print(safety_line(n, sc, reps if n < 1000 else max(20, reps // 10), ref), flush=True)
+        if args.tracks_batch:
+            print(safety_line(args.tracks_batch, sc, max(20, args.repeats * 10), ref, tracks=True), flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -141,6 +149,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--safety-sizes", type=int, nargs="+", default=[1, 9, 100, 1000],
                     help="(d): 1 = one node + 99 (N >= 1000: a tenth of the repeats)")
     ap.add_argument("--only-safety", action="store_true", help="run (d) alone")
+    ap.add_argument("--tracks-batch", type=int, default=100, metavar="N",
+                    help="(d): also N rows against a list of N tracks with ids, as the many-node process batches "
+                         "them (0: not)")
     ap.add_argument("--ref", metavar="REV", help="(d): also time field + safety of git revision REV (e.g. main) "
                     "in the same loop, and print the ratio")
     args = ap.parse_args(argv)
