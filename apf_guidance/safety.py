@@ -29,7 +29,7 @@ from .barrier_qp import solve_qp, solve_rows
 from .barriers import Z_DOWN, Rows, barrier_row, geofence_rows, obstacle_rows, pair_rows, right_of, unit_rows
 from .deadlock import shaping, stuck
 from .limits import limit_acceleration
-from .neighbours import DENSE_MAX_N, _upper_triangle, cross_pairs_within, pairs_within
+from .neighbours import DENSE_MAX_N, _upper_triangle, pairs_within
 from .obstacles import ObstacleSet, Spheres
 from .params import ApfParams
 from .safety_params import SafetyOutput, SafetyParams
@@ -130,7 +130,7 @@ def safe_accelerations(pos_m: np.ndarray, vel_mps: np.ndarray, nominal_mps2: np.
         v_top *= 2.0
     veer_reach = v_top * sp.veer_horizon_s + 2.0 * sp.pair_distance_m if sp.veer_gain_mps2 > 0 else 0.0
     pair_query = max(pair_reach, sp.rotation_range_m, veer_reach)
-    mirror = None
+    mirror = dp = None
     base_reach = max(pair_reach, sp.rotation_range_m)
     if others_m is None:           # the cluster: undirected pairs i < j, mirrored where needed
         pos_o, vel_o = pos, vel
@@ -159,7 +159,21 @@ def safe_accelerations(pos_m: np.ndarray, vel_mps: np.ndarray, nominal_mps2: np.
                 raise ValueError("self_ids needs one id per row of pos_m, others_ids one per row of others_m")
             others_ids = others_ids[keep]
         if len(pos_o):
-            ia, jb = cross_pairs_within(pos, pos_o, pair_query, self_ids, others_ids)
+            # Dense (N,K) distances; as for the cluster, only pairs that some term can use (d < base_reach, or
+            # a collision course within the veer horizon: d < (|v_i| + |v_j|) T + 2 D; exact: the others
+            # contribute 0), which for a large batch is far fewer than within the fastest pair's reach.
+            diff = pos_o[None, :, :] - pos[:, None, :]
+            d2 = np.einsum("ijk,ijk->ij", diff, diff)
+            reach = base_reach
+            if sp.veer_gain_mps2 > 0:
+                speed_o = np.sqrt(np.einsum("ij,ij->i", vel_o, vel_o))
+                reach = np.maximum(base_reach, (speed[:, None] + speed_o[None, :]) * sp.veer_horizon_s
+                                   + 2.0 * sp.pair_distance_m)
+            close = d2 < reach * reach
+            if self_ids is not None:       # a vehicle is never its own neighbour (its own track in the list)
+                close &= self_ids[:, None] != others_ids[None, :]
+            ia, jb = np.nonzero(close)
+            dp = diff.reshape(-1, 3).take(ia * len(pos_o) + jb, axis=0)
         else:
             ia = jb = np.zeros(0, dtype=np.intp)
 
@@ -177,7 +191,8 @@ def safe_accelerations(pos_m: np.ndarray, vel_mps: np.ndarray, nominal_mps2: np.
 
     # nominal shaping: deadlock breaking, then no acceleration along a threat's heading inside its tube
     # (ndarray.take rather than fancy indexing: the same rows, several times faster for small arrays)
-    dp = pos_o.take(jb, axis=0) - pos.take(ia, axis=0)
+    if dp is None:
+        dp = pos_o.take(jb, axis=0) - pos.take(ia, axis=0)
     w_rel = vel.take(ia, axis=0) - vel_o.take(jb, axis=0)
     d_pair = np.sqrt(np.einsum("ij,ij->i", dp, dp))
     shaped = (stuck(ia, mirror, d_pair, vel, nominal, a_max, sp)
