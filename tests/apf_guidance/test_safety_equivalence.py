@@ -3,13 +3,13 @@ that main's code (commit f6b70bf, before the layer was made cheaper per call) ga
 
 The inputs: bench_field (d)'s generator (``tools/bench_field.cluster_inputs``, velocities x 0.5, the seven
 obstacles and geofence of configs/hundred_uavs.yaml, two threats) for N = 1 (a node with 99 neighbours), 9,
-100 and 300 (the k-d tree path); a dense antipodal swap (violated barriers, the enumeration, the infeasible
-fallback, jams, a coincident pair); a threat crossing a formation (tubes, a UAV exactly on a threat's path, a
-slow threat); vehicles beside, above and inside the scenario's cylinders and at a sphere's centre, and one far
-from everything; a node with bad neighbour and threat tracks; 12 random scenes (no vehicle at all in one); the
-swap again with other gains (hard margin, no veer, no stuck turn, 4 m/s^2). Inputs and outputs are stored
-together in ``data/safety_equivalence.npz``; the scenario's obstacles and parameters are stored with them, so
-the file does not depend on the configs.
+100 (also as 100 rows against a list of 100 tracks) and 300 (the k-d tree path); a dense antipodal swap
+(violated barriers, the enumeration, the infeasible fallback, jams, a coincident pair); a threat crossing a
+formation (tubes, a UAV exactly on a threat's path, a slow threat); vehicles beside, above and inside the
+scenario's cylinders and at a sphere's centre, and one far from everything; a node with bad neighbour and
+threat tracks; 12 random scenes (no vehicle at all in one); the swap again with other gains (hard margin, no
+veer, no stuck turn, 4 m/s^2). Inputs and outputs are stored together in ``data/safety_equivalence.npz``; the
+scenario's obstacles and parameters are stored with them, so the file does not depend on the configs.
 
 The file was written by this module's generator with main's code on the path, before the change:
 
@@ -104,6 +104,11 @@ def make_cases() -> dict[str, dict]:
             add("bench_n1_busy", pos[i:i + 1], vel[i:i + 1], nom, thr, tv, pos, vel, np.array([i]), np.arange(100))
         else:
             add(f"bench_n{n}", pos, vel, _nominal(pos, vel, goal, params, obstacles, thr), thr, tv)
+        if n == 100:   # the many-node process's batch: every vehicle a row against the track list of all
+            ids = np.arange(n)
+            kw = {"others_m": pos, "others_vel_mps": vel, "self_ids": ids, "others_ids": ids}
+            add("bench_n100_tracks", pos, vel, _nominal(pos, vel, goal, params, obstacles, thr, **kw), thr, tv,
+                pos, vel, ids, ids)
 
     # a dense antipodal swap, mid-crossing: 24 UAVs on a 3.5 m circle heading for the antipodes
     rng = np.random.default_rng(8)
