@@ -29,7 +29,7 @@ from .barrier_qp import solve_qp, solve_rows
 from .barriers import Z_DOWN, Rows, barrier_row, geofence_rows, obstacle_rows, pair_rows, right_of, unit_rows
 from .deadlock import shaping, stuck
 from .limits import limit_acceleration
-from .neighbours import DENSE_MAX_N, _upper_triangle, cross_pairs_within, pairs_within
+from .neighbours import DENSE_MAX_N, _upper_triangle, pairs_within
 from .obstacles import ObstacleSet, Spheres
 from .params import ApfParams
 from .safety_params import SafetyOutput, SafetyParams
@@ -57,14 +57,18 @@ def sanitize_tracks(pos_m: np.ndarray, vel_mps: np.ndarray | None, absurd_speed_
     """Tracks (K,3) of other vehicles or threats as the layer uses them: ``(keep, pos, vel, rejected)``.
 
     A row whose position is not finite is dropped (``keep`` False); one whose velocity is missing, not finite
-    or faster than ``absurd_speed_mps`` keeps its position with velocity zero. ``rejected`` counts both."""
+    or faster than ``absurd_speed_mps`` keeps its position with velocity zero. ``rejected`` counts both.
+    When every track is good, pos and vel are the inputs themselves (no copies): read them only."""
     pos_m = _points("track positions", pos_m)
     vel = np.zeros_like(pos_m) if vel_mps is None else _points("track velocities", vel_mps, len(pos_m))
     keep = np.isfinite(pos_m).all(axis=1)
-    with np.errstate(invalid="ignore", over="ignore"):
-        speed = np.linalg.norm(vel, axis=1)
-    bad_v = ~(np.isfinite(vel).all(axis=1) & (speed <= absurd_speed_mps))
-    rejected = int(np.sum(~keep | bad_v)) if vel_mps is not None else int(np.sum(~keep))
+    # |v|^2 <= limit^2 is False for NaN and for overflow to inf: no warnings to silence (np.errstate is slow)
+    speed2 = np.einsum("ij,ij->i", vel, vel)
+    bad_v = ~(np.isfinite(vel).all(axis=1) & (speed2 <= absurd_speed_mps * absurd_speed_mps))
+    if keep.all() and not bad_v.any():      # the common case, every track good: no copies (read only)
+        return keep, pos_m, vel, 0
+    rejected = len(keep) - int(np.count_nonzero(keep & ~bad_v)) if vel_mps is not None else len(keep) - int(
+        np.count_nonzero(keep))
     vel = np.where(bad_v[:, None], 0.0, vel)
     return keep, pos_m[keep], vel[keep], rejected
 
@@ -115,7 +119,8 @@ def safe_accelerations(pos_m: np.ndarray, vel_mps: np.ndarray, nominal_mps2: np.
     rejected_n = 0
     pair_reach = sp.pair_distance_m + (2.0 * v_max) ** 2 / (2.0 * 2.0 * a_brake) + sp.extra_range_m
     # a collision course within the veer horizon needs d < closing speed * T + 2 D
-    v_top = float(np.sqrt(np.max(np.einsum("ij,ij->i", vel, vel)))) if n_veh else 0.0
+    speed = np.sqrt(np.einsum("ij,ij->i", vel, vel))
+    v_top = float(speed.max()) if n_veh else 0.0
     if others_m is not None and np.size(others_vel_mps):
         ov = np.asarray(others_vel_mps, dtype=float).reshape(-1, 3)
         ov = ov[np.isfinite(ov).all(axis=1)]
@@ -125,8 +130,7 @@ def safe_accelerations(pos_m: np.ndarray, vel_mps: np.ndarray, nominal_mps2: np.
         v_top *= 2.0
     veer_reach = v_top * sp.veer_horizon_s + 2.0 * sp.pair_distance_m if sp.veer_gain_mps2 > 0 else 0.0
     pair_query = max(pair_reach, sp.rotation_range_m, veer_reach)
-    mirror = None
-    speed = np.sqrt(np.einsum("ij,ij->i", vel, vel))
+    mirror = dp = None
     base_reach = max(pair_reach, sp.rotation_range_m)
     if others_m is None:           # the cluster: undirected pairs i < j, mirrored where needed
         pos_o, vel_o = pos, vel
@@ -137,9 +141,10 @@ def safe_accelerations(pos_m: np.ndarray, vel_mps: np.ndarray, nominal_mps2: np.
             d2 = pdist(pos, "sqeuclidean") if n_veh >= 2 else np.zeros(0)
             reach = base_reach
             if sp.veer_gain_mps2 > 0:
-                reach = np.maximum(base_reach, (speed[iu] + speed[ju]) * sp.veer_horizon_s + 2.0 * sp.pair_distance_m)
+                reach = np.maximum(base_reach, (speed.take(iu) + speed.take(ju)) * sp.veer_horizon_s
+                                   + 2.0 * sp.pair_distance_m)
             close = np.flatnonzero(d2 < reach * reach)
-            ia, jb = iu[close], ju[close]
+            ia, jb = iu.take(close), ju.take(close)
         else:
             ia, jb = pairs_within(pos, pair_query)
         mirror = jb
@@ -154,7 +159,21 @@ def safe_accelerations(pos_m: np.ndarray, vel_mps: np.ndarray, nominal_mps2: np.
                 raise ValueError("self_ids needs one id per row of pos_m, others_ids one per row of others_m")
             others_ids = others_ids[keep]
         if len(pos_o):
-            ia, jb = cross_pairs_within(pos, pos_o, pair_query, self_ids, others_ids)
+            # Dense (N,K) distances; as for the cluster, only pairs that some term can use (d < base_reach, or
+            # a collision course within the veer horizon: d < (|v_i| + |v_j|) T + 2 D; exact: the others
+            # contribute 0), which for a large batch is far fewer than within the fastest pair's reach.
+            diff = pos_o[None, :, :] - pos[:, None, :]
+            d2 = np.einsum("ijk,ijk->ij", diff, diff)
+            reach = base_reach
+            if sp.veer_gain_mps2 > 0:
+                speed_o = np.sqrt(np.einsum("ij,ij->i", vel_o, vel_o))
+                reach = np.maximum(base_reach, (speed[:, None] + speed_o[None, :]) * sp.veer_horizon_s
+                                   + 2.0 * sp.pair_distance_m)
+            close = d2 < reach * reach
+            if self_ids is not None:       # a vehicle is never its own neighbour (its own track in the list)
+                close &= self_ids[:, None] != others_ids[None, :]
+            ia, jb = np.nonzero(close)
+            dp = diff.reshape(-1, 3).take(ia * len(pos_o) + jb, axis=0)
         else:
             ia = jb = np.zeros(0, dtype=np.intp)
 
@@ -171,33 +190,33 @@ def safe_accelerations(pos_m: np.ndarray, vel_mps: np.ndarray, nominal_mps2: np.
         thr_pos, thr_vel, thr_rad = np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
 
     # nominal shaping: deadlock breaking, then no acceleration along a threat's heading inside its tube
-    dp = pos_o[jb] - pos[ia]
-    w_rel = vel[ia] - vel_o[jb]
+    # (ndarray.take rather than fancy indexing: the same rows, several times faster for small arrays)
+    if dp is None:
+        dp = pos_o.take(jb, axis=0) - pos.take(ia, axis=0)
+    w_rel = vel.take(ia, axis=0) - vel_o.take(jb, axis=0)
     d_pair = np.sqrt(np.einsum("ij,ij->i", dp, dp))
     shaped = (stuck(ia, mirror, d_pair, vel, nominal, a_max, sp)
               + shaping(ia, mirror, dp, w_rel, d_pair, nominal, n_veh, sp))
-    rows = Rows([], [], [], [], [])
+    rows = Rows()
     strip = threat_rows(rows, pos, vel, thr_pos, thr_vel, thr_rad, sp, a_brake, v_max)
-    ahead = np.einsum("ij,ij->i", shaped, strip)
-    shaped = shaped - np.maximum(ahead, 0.0)[:, None] * strip
+    if strip is not None:
+        ahead = np.einsum("ij,ij->i", shaped, strip)
+        shaped = shaped - np.maximum(ahead, 0.0)[:, None] * strip
     nrm = np.linalg.norm(shaped, axis=1, keepdims=True)
     shaped = shaped * np.minimum(1.0, a_max / np.maximum(nrm, 1e-300))
 
     # barriers
     if len(ia):
         close = np.flatnonzero(d_pair < pair_reach)
-        if mirror is None:
-            pair_rows(rows, ia[close], -dp[close], w_rel[close], d_pair[close], sp, a_brake)
-        else:
-            pair_rows(rows, np.concatenate([ia[close], mirror[close]]), np.concatenate([-dp[close], dp[close]]),
-                       np.concatenate([w_rel[close], -w_rel[close]]), np.tile(d_pair[close], 2), sp, a_brake)
+        pair_rows(rows, ia.take(close), -dp.take(close, axis=0), w_rel.take(close, axis=0), d_pair.take(close),
+                  sp, a_brake, None if mirror is None else mirror.take(close))
     static_reach = sp.obstacle_margin_m + v_max**2 / (2.0 * a_brake) + sp.extra_range_m
     obstacle_rows(rows, pos, vel, obstacles, static_reach, sp, a_brake)
     fence = _fence_bounds(geofence)
     if fence is not None:
         geofence_rows(rows, pos, vel, fence[0], fence[1],
                        sp.geofence_margin_m + v_max**2 / (2.0 * a_brake) + sp.extra_range_m, sp, a_brake)
-    owner, g, b, h, weight = rows.arrays()
+    owner, g, b, h, weight = rows.arrays(sp.kappa_per_s, a_brake)
 
     accel = shaped.copy()
     active = np.zeros(n_veh, dtype=int)
@@ -206,7 +225,7 @@ def safe_accelerations(pos_m: np.ndarray, vel_mps: np.ndarray, nominal_mps2: np.
     count = np.bincount(owner, minlength=n_veh) if len(owner) else np.zeros(n_veh, dtype=int)
     if len(owner):
         np.minimum.at(min_h, owner, h)
-        slack = b - np.einsum("ij,ij->i", g, shaped[owner])
+        slack = b - np.einsum("ij,ij->i", g, shaped.take(owner, axis=0))
         violated = slack < 0.0
         active = np.bincount(owner[violated], minlength=n_veh)
         solve = np.flatnonzero(active > 0)
