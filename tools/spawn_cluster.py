@@ -201,7 +201,7 @@ PROGRESS_MSG_IDS = frozenset({0, 33, 253})
 class Progress:
     """Live view from the GCS link: GLOBAL_POSITION_INT of every vehicle, in the swarm frame."""
 
-    def __init__(self, scenario, send) -> None:
+    def __init__(self, scenario, send, quiet_streams: bool = False) -> None:
         from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
         from apf_guidance.frames import GeoOrigin, geodetic_to_ned
@@ -224,6 +224,11 @@ class Progress:
         self.mav.robust_parsing = True
         self._asked: dict[int, float] = {}   # sysid -> when GLOBAL_POSITION_INT was last asked for
         self._heard: dict[int, float] = {}   # sysid -> when it last arrived
+        # no ground station beyond this view (--gcs-out none, no live view): ATTITUDE, which PX4 streams to
+        # a GCS link at 15 Hz unasked, is turned off, as a ground station asks only for what it shows
+        # (100 vehicles: 1,500 datagrams a second that the emulator built and this process read unused)
+        self.quiet_streams = quiet_streams
+        self._quieted: set[int] = set()
 
     def _ask_positions(self, sysid: int, addr: tuple) -> None:
         """Ask a vehicle that is not streaming GLOBAL_POSITION_INT for it at 5 Hz, as a ground station
@@ -261,6 +266,10 @@ class Progress:
                     self.heartbeats.add(sid)
                     if time.monotonic() - self._heard.get(sid, -math.inf) > 1.0:
                         self._ask_positions(sid, addr)
+                    if self.quiet_streams and sid not in self._quieted:
+                        self._quieted.add(sid)
+                        msg = self.mav.command_long_encode(sid, 1, 511, 0, 30, -1, 0, 0, 0, 0, 0)
+                        self.send(msg.pack(self.mav), addr)
 
     def update(self) -> None:
         import numpy as np
@@ -639,7 +648,7 @@ def _fly(args, sc, out, py, kids, gcs_addrs, stats_path, timeout_sim, tty, netpl
         live_cmd = [py, "-m", "apf_guidance.live", "--scenario", str(sc.source), "--connect",
                     f"udpin:127.0.0.1:{live_port}", "--port", str(args.live)]
     relay = GcsRelay(gcs_addrs)
-    progress = Progress(sc, relay.send_to_cluster)
+    progress = Progress(sc, relay.send_to_cluster, quiet_streams=not gcs_addrs)
     signing_arg = [] if args.signing_key is None else ["--signing-key", str(args.signing_key)]
     if args.signing_key is not None:    # the progress view's position requests are signed too
         from apf_guidance.node.signing import LinkSigning, load_signing_key
