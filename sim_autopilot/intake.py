@@ -65,6 +65,7 @@ class Intake:
         if process and self.pending:
             batch, self.pending = self.pending, []
             self.process(batch)
+            self.emu.router.flush_forwarded()
 
     # ------------------------------------------------------------------ decoding
     def process(self, batch: list) -> None:

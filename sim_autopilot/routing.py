@@ -34,6 +34,7 @@ class Router:
         self.emu = emu
         self.muted: set[int] = set()   # tests: sysids cut off from the relay both ways (a partition)
         self.gcs_seen: dict[int, set[tuple[int, int]]] = {}  # vehicle index -> (sysid, compid) heard on its GCS link
+        self._to_gcs: dict[int, list[bytes]] = {}   # vehicle index -> companion frames to forward this step
 
     # ------------------------------------------------------------------ out
     def send(self, v: Vehicle, peer: int, msg) -> None:
@@ -120,8 +121,27 @@ class Router:
                                                           getattr(m, "target_component", -1),
                                                           self.gcs_seen.get(v.i, _NOTHING)):
             return
-        v.endpoint.send(bytes(m.get_msgbuf()), v.peers[PEER_GCS])
+        self._to_gcs.setdefault(v.i, []).append(bytes(m.get_msgbuf()))
         v.stats["forwarded_to_gcs"] += 1
+
+    def flush_forwarded(self) -> None:
+        """Send what ``observe`` queued in this step: per vehicle one datagram (split above 1,400 bytes) of
+        the frames as they came, as the firmware's link loop sends what it gathered (the node's three
+        DEBUG_VECT of a tick were three datagrams to the ground station, 1,500 a second at 100 vehicles)."""
+        if not self._to_gcs:
+            return
+        pending, self._to_gcs = self._to_gcs, {}
+        for i, frames in pending.items():
+            v = self.emu.vehicles[i]
+            if v.endpoint is None:
+                continue
+            buf = b""
+            for f in frames:
+                if buf and len(buf) + len(f) > RELAY_DATAGRAM_BYTES:
+                    v.endpoint.send(buf, v.peers[PEER_GCS])
+                    buf = b""
+                buf += f
+            v.endpoint.send(buf, v.peers[PEER_GCS])
 
     # ------------------------------------------------------------------ in
     def destination(self, v: Vehicle, m, peer: int) -> Vehicle | None:
