@@ -279,3 +279,26 @@ def test_set_formation_changes_the_formation_of_a_live_cluster(tmp_path, procs, 
     bad = subprocess.run([sys.executable, str(REPO / "tools" / "set_formation.py"), "nope", "--config", str(cfg),
                           "--base-port", str(base)], capture_output=True, text=True, cwd=REPO, timeout=60)
     assert bad.returncode == 2
+
+
+def test_goal_behind_a_concave_cup_is_reached_over_mavlink(tmp_path):
+    """Issue 8: two UAVs to goals 2.5 m behind a concave cup of 34 spheres. Without the geodesic field
+    (the scenario with ``navigation: {enabled: false}``, measured by hand: docs/science.md, too slow for a
+    test) the straight-line attraction leads into the cup: one UAV alone stays trapped, these two circled in
+    it for ~25 s before their pair veers carried them out. The nodes build their geodesic fields at start-up,
+    before they arm, and fly around the rim on stock ArduCopter limits (v_max 1.05 m/s): every UAV arrives,
+    and the emulator's ground truth (which knows the config's spheres) has 0 collisions and 0 obstacle
+    penetrations. The widest hole in the cup passes a UAV centre at ~0.43 m from the nearest surface, so a
+    minimum clearance above 0.5 m on a UAV that arrived means it went around the cup, not through it."""
+    pytest.importorskip("skfmm")
+    cfg = CONFIGS / "cup_e2e.yaml"
+    sc = load_scenario(cfg)
+    assert sc.params.method == "safe" and sc.navigation.enabled and len(sc.obstacles) == 34
+    rc, text = _spawn(tmp_path, "--scenario", str(cfg), "--flavor", "ardupilot", "--single-process",
+                      "--base-port", str(cluster_base(2)), timeout_s=220)
+    _assert_ok(rc, text, 2)
+    truth = [ln for ln in text.splitlines() if ln.startswith("truth:")][-1]
+    assert re.match(r"truth: 0 collisions, 0 obstacle penetrations,", truth), truth
+    rows = _table(text, 2)
+    assert all(float(r[4]) > 0.5 for r in rows), rows           # min_obs_m: centre to the nearest sphere surface
+    assert all(float(r[2]) <= sc.arrival_tolerance_m for r in rows), rows
