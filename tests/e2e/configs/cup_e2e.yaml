@@ -1,12 +1,12 @@
 # Issue 8: two UAVs fly to goals 2.5 m behind a concave cup of 34 spheres (bench_random's cup generator,
 # `_cup_spheres(np.random.default_rng(1), apex_n=7.0, lateral=(0, 0))`, rounded to mm): a cap of curvature
-# radius ~3 m opening south towards the starts, deepest point 7 m north, neighbouring spheres at most
-# 0.12 m apart; the widest hole between them lets a UAV centre through at ~0.43 m from the nearest surface,
-# inside the layer's obstacle margin (0.5 m + the node's 0.5 m tracking margin). Each node builds the
-# geodesic attraction of its own goals (navigation.GoalNavigation) before it arms and flies around the rim. Without it (add
-# `navigation: {enabled: false}`) the straight-line attraction leads into the cup: one UAV alone stays
-# trapped there; these two circled inside it for ~25 s before their pair veers carried them out over the
-# rim (docs/science.md, "What is not done"). Default method (safe) stated explicitly. Local NED, z down.
+# radius ~3 m opening south towards the starts, deepest point 7 m north, neighbouring spheres at most 0.12 m
+# apart; the widest hole between them lets a UAV centre through at ~0.43 m from the nearest surface, inside
+# the layer's obstacle margin (0.5 m + the node's 0.5 m tracking margin). Each node builds the geodesic
+# attraction of its own goals (navigation.GoalNavigation) before it arms and flies around the rim. Without it
+# (add `navigation: {enabled: false}`) the straight-line attraction leads into the cup: one UAV alone stays
+# trapped there; these two circled inside it for ~25 s before their pair veers carried them out over the rim
+# (docs/science.md, "What is not done"). Default method (safe) stated explicitly. Local NED, z down.
 name: cup_e2e
 params:
   method: safe
