@@ -142,6 +142,7 @@ class Emulator:
         self._stop = False
         self._geo_step = -1
         self._geo = None
+        self._home_geo: dict = {}    # vehicle index -> (home key, its geodetic position): telemetry.home_position
         self.ready = threading.Event()
         self.stepped = threading.Condition()  # notified after every batch of physics steps (testing.py)
         self.loop: asyncio.AbstractEventLoop | None = None

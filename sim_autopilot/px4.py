@@ -362,13 +362,15 @@ class Px4Autopilot(Autopilot):
             return "no position, velocity or acceleration"
         if use_a.any() and m & FORCE_BIT:
             return "force setpoints unsupported"
-        pos, vel, acc = (np.where(u, np.asarray(x, float), np.nan) for u, x in ((use_p, sp.pos), (use_v, sp.vel), (use_a, sp.acc)))
+        # the used fields, NaN for the ignored ones (plain floats: 5,000 setpoints a second at 100 vehicles)
+        pos, vel, acc = (tuple(float(x[k]) if u[k] else math.nan for k in range(3))
+                         for u, x in ((use_p, sp.pos), (use_v, sp.vel), (use_a, sp.acc)))
         if sp.frame == M.MAV_FRAME_BODY_NED:  # rotate vel/acc by heading; position is not used
-            pos = np.full(3, np.nan)
-            vel, acc = rotate_yaw(vel, view.yaw_rad), rotate_yaw(acc, view.yaw_rad)
+            pos = (math.nan, math.nan, math.nan)
+            vel = tuple(rotate_yaw(np.array(vel), view.yaw_rad).tolist())
+            acc = tuple(rotate_yaw(np.array(acc), view.yaw_rad).tolist())
         self.last_sp_s = t_s
-        self.sp_target = Target(tuple(pos.tolist()), tuple(vel.tolist()), tuple(acc.tolist()),
-                                speed_cap_mps=self.v_max_mps, idle=False)
+        self.sp_target = Target(pos, vel, acc, speed_cap_mps=self.v_max_mps, idle=False)
         if not (m & YAW_BIT):
             self.yaw_target_rad = sp.yaw_rad
         if self.custom_mode == OFFBOARD and self.armed:

@@ -142,7 +142,13 @@ def extended_sys_state(emu: Emulator, v: Vehicle):
 
 def home_position(emu: Emulator, v: Vehicle):
     h = v.ap.home_ned_m
-    lat, lon, alt = ned_to_geodetic(h + v.offset_ned_m, emu.home)
+    # the home's geodetic position, per vehicle until its home moves (at arming): pymap3d costs ~35 us a call
+    key = (emu.home, *(float(x) for x in h + v.offset_ned_m))
+    cache = emu._home_geo
+    geo = cache.get(v.i)
+    if geo is None or geo[0] != key:
+        geo = cache[v.i] = (key, tuple(float(x) for x in ned_to_geodetic(np.asarray(key[1:]), emu.home)))
+    lat, lon, alt = geo[1]
     if not v.ap.home_position_local:
         h = (0.0, 0.0, 0.0)
     return M.MAVLink_home_position_message(_e7(lat), _e7(lon), int(round(float(alt) * 1000)), h[0], h[1], h[2],
