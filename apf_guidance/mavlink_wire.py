@@ -136,3 +136,16 @@ def decode_frames(data: bytes) -> tuple[list, bytes]:
         out.append(m)
         i = end
     return out, data[i:] if i else data
+
+
+def parse_stream(parser: mavlink.MAVLink, data: bytes) -> list:
+    """Every message in ``data`` for a pymavlink ``parser`` that reads a stream (a link, a ground station):
+    the leading unsigned MAVLink 2 frames decoded here when the parser holds no partial frame and checks no
+    signatures, the rest by the parser, which keeps a partial frame for the next call and counts bad data.
+    Raises what ``parse_buffer`` raises."""
+    msgs: list = []
+    if parser.signing.secret_key is None and not parser.buf_len():
+        msgs, data = decode_frames(data)
+    if data:
+        msgs += parser.parse_buffer(data) or []
+    return msgs

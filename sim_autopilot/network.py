@@ -159,6 +159,9 @@ class DelayLine:
 MAX_READ_PER_PUMP = 4096  # datagrams read from one socket in one go (the rest waits for the next step)
 
 
+DATAGRAM_BYTES = 1400  # what one send packs at most (an Ethernet MTU with room)
+
+
 class VehicleEndpoint:
     """The UDP socket of one vehicle (non-blocking, read by the emulator at every physics step).
 
@@ -222,6 +225,18 @@ class VehicleEndpoint:
                 self.delay.hold(self.now_s() + delay, self._sendto, data, addr)
                 return
         self._sendto(data, addr)
+
+    def send_frames(self, frames: list[bytes], addr: tuple) -> None:
+        """MAVLink frames as few datagrams of up to DATAGRAM_BYTES each, in order (MAVLink allows several
+        frames in a datagram; routers, autopilots and ground stations parse a datagram as a stream)."""
+        buf = b""
+        for f in frames:
+            if buf and len(buf) + len(f) > DATAGRAM_BYTES:
+                self.send(buf, addr)
+                buf = b""
+            buf += f
+        if buf:
+            self.send(buf, addr)
 
     def _sendto(self, data: bytes, addr: tuple) -> None:
         if self.closed:

@@ -23,7 +23,6 @@ COMMAND_IDS = (M.MAVLINK_MSG_ID_COMMAND_LONG, M.MAVLINK_MSG_ID_COMMAND_INT)
 # A copy of a packet (same bytes: same source, sequence number, command and confirmation) that reaches a
 # vehicle again within this much emulator time is the router's duplicate, not a new command (see dedupe).
 DUPLICATE_WINDOW_S = 1.0
-RELAY_DATAGRAM_BYTES = 1400
 _NOTHING: frozenset = frozenset()
 
 
@@ -88,14 +87,7 @@ class Router:
                 for p in mine:
                     v.endpoint.send(p, addr)
                 continue
-            buf = b""
-            for p in mine:
-                if len(buf) + len(p) > RELAY_DATAGRAM_BYTES:
-                    v.endpoint.send(buf, addr)
-                    buf = b""
-                buf += p
-            if buf:
-                v.endpoint.send(buf, addr)
+            v.endpoint.send_frames(mine, addr)
 
     def publish_threats(self) -> None:
         emu = self.emu
@@ -133,15 +125,8 @@ class Router:
         pending, self._to_gcs = self._to_gcs, {}
         for i, frames in pending.items():
             v = self.emu.vehicles[i]
-            if v.endpoint is None:
-                continue
-            buf = b""
-            for f in frames:
-                if buf and len(buf) + len(f) > RELAY_DATAGRAM_BYTES:
-                    v.endpoint.send(buf, v.peers[PEER_GCS])
-                    buf = b""
-                buf += f
-            v.endpoint.send(buf, v.peers[PEER_GCS])
+            if v.endpoint is not None:
+                v.endpoint.send_frames(frames, v.peers[PEER_GCS])
 
     # ------------------------------------------------------------------ in
     def destination(self, v: Vehicle, m, peer: int) -> Vehicle | None:

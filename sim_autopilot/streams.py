@@ -24,7 +24,6 @@ if TYPE_CHECKING:
 
 # default rates (Hz) of the messages that are not configured: everything else is 1 Hz
 FIXED_HZ = {M.MAVLINK_MSG_ID_HOME_POSITION: 0.5, M.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5}
-DATAGRAM_BYTES = 1400  # one step's frames for one peer are split above this (an Ethernet MTU with room)
 
 
 def steps_of(rate_hz: float, dt_s: float) -> int:
@@ -91,10 +90,4 @@ class Streams:
             heapq.heappush(heap, (step + v.streams[peer][msgid], self._seq, i, peer, msgid, g))
         for (i, peer), frames in out.items():
             v = emu.vehicles[i]
-            buf = b""
-            for f in frames:
-                if buf and len(buf) + len(f) > DATAGRAM_BYTES:
-                    v.endpoint.send(buf, v.peers[peer])
-                    buf = b""
-                buf += f
-            v.endpoint.send(buf, v.peers[peer])
+            v.endpoint.send_frames(frames, v.peers[peer])

@@ -205,10 +205,10 @@ class Progress:
         from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
         from apf_guidance.frames import GeoOrigin, geodetic_to_ned
-        from apf_guidance.mavlink_wire import decode_frames
+        from apf_guidance.mavlink_wire import parse_stream
         from apf_guidance.node.link import skip_frames
 
-        self._to_ned, self._skip, self._decode = geodetic_to_ned, skip_frames, decode_frames
+        self._to_ned, self._skip, self._parse = geodetic_to_ned, skip_frames, parse_stream
 
         self.sc = scenario
         self.send = send                      # (bytes, addr) -> None, towards a vehicle
@@ -245,12 +245,7 @@ class Progress:
         data = self._skip(data, frozenset(), frozenset(), PROGRESS_MSG_IDS)
         if not data:
             return
-        msgs: list = []
-        if self.mav.signing.secret_key is None and not self.mav.buf_len():
-            msgs, data = self._decode(data)     # unsigned MAVLink 2 without pymavlink's byte parser
-        if data:
-            msgs += self.mav.parse_buffer(data) or []
-        for m in msgs:
+        for m in self._parse(self.mav, data):     # unsigned MAVLink 2 without pymavlink's byte parser
             mid = m.get_msgId()
             if mid == 33:
                 sid = m.get_srcSystem()

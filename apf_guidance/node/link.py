@@ -225,13 +225,8 @@ class UdpServerLink(Link):
                                st.note_seq)
             if not data:
                 return
-        msgs = []
-        parser = self._parser   # signed links: pymavlink verifies every frame; a partial frame held: its turn
-        if parser.signing.secret_key is None and not parser.buf_len():
-            msgs, data = mavlink_wire.decode_frames(data)
-        try:
-            if data:
-                msgs += self._parser.parse_buffer(data) or []
+        try:    # signed links: pymavlink verifies every frame (mavlink_wire.parse_stream)
+            msgs = mavlink_wire.parse_stream(self._parser, data)
         except Exception:               # robust parsing should not raise; never let it kill the loop
             st.rx_bad += 1
             self._parser = make_mav(self.sysid, self.mav.srcComponent)
@@ -264,48 +259,51 @@ class UdpServerLink(Link):
         if addr is None or self._sock is None:
             self.stats.tx_no_peer += len(msgs)
             return
-        if self.signing is not None or mav.protocol_marker != mavlink_wire.STX_V2:
+        if self.signing is not None:
             for m in msgs:
                 self.send_to(m, addr)
             return
         frames, seq = [], mav.seq
         for m in msgs:
-            b = mavlink_wire.pack(m, seq, mav.srcSystem, mav.srcComponent)
-            if b is None:
-                mav.seq = seq
-                b = m.pack(mav)
-            frames.append(b)
+            frames.append(self._unsigned(m, seq))
             seq = (seq + 1) % 256
-        buf = b"".join(frames)
-        try:
-            self._sock.sendto(buf, addr)
-        except OSError:
-            self.stats.tx_errors += 1
-            return
-        self.stats.tx_messages += len(frames)
-        self.stats.tx_bytes += len(buf)
-        mav.seq = seq
+        if self._emit(b"".join(frames), addr, len(frames)):
+            mav.seq = seq
 
     def send_to(self, msg: Any, addr: Any) -> None:
         if addr is None or self._sock is None:
             self.stats.tx_no_peer += 1
             return
         mav = self.mav
-        buf = None
         if self.signing is not None:
             self.signing.before_send()
-        elif mav.protocol_marker == mavlink_wire.STX_V2:   # struct and a C CRC, not pymavlink's packer: same bytes
-            buf = mavlink_wire.pack(msg, mav.seq, mav.srcSystem, mav.srcComponent)
-        if buf is None:
             buf = msg.pack(mav)
+        else:
+            buf = self._unsigned(msg, mav.seq)
+        if self._emit(buf, addr, 1):
+            mav.seq = (mav.seq + 1) % 256     # msg.pack does not advance it (pymavlink's send does)
+
+    def _unsigned(self, msg: Any, seq: int) -> bytes:
+        """``msg`` framed at sequence number ``seq``: MAVLink 2 with struct and a C CRC (mavlink_wire, the same
+        bytes as pymavlink's packer), anything else by pymavlink."""
+        mav = self.mav
+        buf = mavlink_wire.pack(msg, seq, mav.srcSystem, mav.srcComponent) \
+            if mav.protocol_marker == mavlink_wire.STX_V2 else None
+        if buf is None:
+            mav.seq = seq
+            buf = msg.pack(mav)
+        return buf
+
+    def _emit(self, buf: bytes, addr: Any, n_msgs: int) -> bool:
+        """One datagram of ``n_msgs`` messages; False (counted) if the socket refused it."""
         try:
             self._sock.sendto(buf, addr)
         except OSError:              # including a full send buffer (BlockingIOError): dropped, counted
             self.stats.tx_errors += 1
-            return
-        self.stats.tx_messages += 1
+            return False
+        self.stats.tx_messages += n_msgs
         self.stats.tx_bytes += len(buf)
-        self.mav.seq = (self.mav.seq + 1) % 256     # msg.pack does not advance it (pymavlink's send does)
+        return True
 
     def close(self) -> None:
         if self.signing is not None:

@@ -292,9 +292,13 @@ class GuidanceNode:
             self._flush_mission_events()
         return goal
 
+    def _may_send_setpoints(self) -> bool:
+        """The autopilot's limits are known and allow flying, and the vehicle manager allows setpoints now."""
+        return self.limits_known and self.refused is None and self.vehicle.setpoints_allowed()
+
     def send_setpoint(self, st: OwnState, acc: np.ndarray, vel: np.ndarray | None, wall_rx: float) -> bool:
         """The setpoint of this tick, if the vehicle manager allows one now; True if it left."""
-        if not self.limits_known or self.refused is not None or not self.vehicle.setpoints_allowed():
+        if not self._may_send_setpoints():
             return False
         self.link.send(self.encoder.setpoint(st.t_s, self.cfg.setpoint, vel, acc))
         self.stats.latency_s.append(self.wall() - wall_rx)
@@ -478,8 +482,7 @@ class GuidanceNode:
             return False
         self._braked = True
         st = self.own.state
-        if (st is None or not self.commanding() or not self.vehicle.in_control or not self.limits_known
-                or self.refused is not None or not self.vehicle.setpoints_allowed()):
+        if st is None or not self.commanding() or not self.vehicle.in_control or not self._may_send_setpoints():
             return False
         try:
             self.link.send(self.encoder.setpoint(st.t_s, "velocity", (0.0, 0.0, 0.0), None))

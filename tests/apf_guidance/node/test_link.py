@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import socket
 
 from apf_guidance.node.link import UdpServerLink, make_mav, skip_frames
@@ -150,66 +151,54 @@ def test_random_bytes_never_crash_the_link():
     assert all(m.get_msgId() >= 0 for m in got)
 
 
-async def test_sent_frames_carry_consecutive_sequence_numbers():
-    port = _free_port()
-    link = UdpServerLink(3, 191, "127.0.0.1", port)
+@contextlib.asynccontextmanager
+async def _link_and_receiver(sysid: int):
+    """A started link of ``sysid`` (companion 191) and a socket to send to (2 s receive timeout)."""
+    link = UdpServerLink(sysid, 191, "127.0.0.1", _free_port())
     await link.start(lambda m, wall, addr: None)
     rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     rx.bind(("127.0.0.1", 0))
     rx.settimeout(2.0)
     try:
+        yield link, rx
+    finally:
+        link.close()
+        rx.close()
+
+
+async def test_sent_frames_carry_consecutive_sequence_numbers():
+    async with _link_and_receiver(3) as (link, rx):
         seqs = []
         for _ in range(3):          # 100 at a time: a socket's receive buffer holds ~200 small datagrams
             for _ in range(100):
                 link.send_to(link.mav.heartbeat_encode(18, 8, 0, 0, 4), rx.getsockname())
             seqs += [make_mav(255, 0).parse_buffer(rx.recv(100))[0].get_seq() for _ in range(100)]
         assert seqs == [k % 256 for k in range(300)]
-    finally:
-        link.close()
-        rx.close()
 
 
 async def test_sent_frames_are_byte_for_byte_what_pymavlink_packs():
     """The link packs unsigned MAVLink 2 with mavlink_wire (struct + C CRC): the same bytes as pymavlink's
     ``msg.pack`` with the same sequence number, for the messages the node sends most."""
-    port = _free_port()
-    link = UdpServerLink(7, 191, "127.0.0.1", port)
-    await link.start(lambda m, wall, addr: None)
-    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    rx.bind(("127.0.0.1", 0))
-    rx.settimeout(2.0)
     ref = make_mav(7, 191)
     msgs = [lambda m: m.set_position_target_local_ned_encode(1234, 7, 1, 1, 0x0C38, 0.5, -1.25, -4.0, 1.5, 0.0,
                                                                 -0.25, 0.0, 0.0, 0.0, 0.0, 0.0),
             lambda m: m.debug_vect_encode(b"APF_REP", 99, 0.125, -3.5, 0.0),
             lambda m: m.heartbeat_encode(18, 8, 0, 0, 4),
             lambda m: m.statustext_encode(6, b"stale: own state 80 ms old")]
-    try:
+    async with _link_and_receiver(7) as (link, rx):
         for k, make in enumerate(msgs * 2):
             ref.seq = link.mav.seq
             want = make(ref).pack(ref)
             link.send_to(make(link.mav), rx.getsockname())
             assert rx.recv(300) == want, k
         assert link.mav.seq == len(msgs) * 2
-    finally:
-        link.close()
-        rx.close()
 
 
 async def test_send_many_is_one_datagram_of_consecutive_frames():
-    port = _free_port()
-    link = UdpServerLink(7, 191, "127.0.0.1", port)
-    await link.start(lambda m, wall, addr: None)
-    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    rx.bind(("127.0.0.1", 0))
-    rx.settimeout(2.0)
-    try:
+    async with _link_and_receiver(7) as (link, rx):
         link.peer = rx.getsockname()
         link.mav.seq = 254
         link.send_many([link.mav.debug_vect_encode(name, 5, 1.0, 2.0, 3.0) for name in (b"A", b"B", b"C")])
         msgs = make_mav(255, 0).parse_buffer(rx.recv(1000))
         assert [(m.name, m.get_seq()) for m in msgs] == [("A", 254), ("B", 255), ("C", 0)]
         assert link.mav.seq == 1 and link.stats.tx_messages == 3
-    finally:
-        link.close()
-        rx.close()
