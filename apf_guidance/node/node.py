@@ -497,9 +497,16 @@ class GuidanceNode:
             return
         self._closed = True
         self.brake_to_hover()
-        for t in self._tasks:
-            t.cancel()
-        await asyncio.gather(*self._tasks, return_exceptions=True)
+        pending = set(self._tasks)
+        while pending:
+            # cancelled again until done: Python 3.11's asyncio.wait_for can drop a cancel that arrives as
+            # the awaited future completes (a COMMAND_ACK at the stop), and the close then hung for ever
+            for t in pending:
+                t.cancel()
+            _, pending = await asyncio.wait(pending, timeout=0.5)
+        for t in self._tasks:       # their exceptions retrieved, as gather(return_exceptions=True) did
+            if not t.cancelled():
+                t.exception()
         self.log.stats(self.now_s(), self)
         rejected = getattr(self.link, "signing_rejected", lambda: None)()
         extra = None if rejected is None else {"signing_rejected": rejected}
