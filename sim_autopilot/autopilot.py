@@ -8,6 +8,7 @@ ArduPilot flavours (``px4.py``, ``ardupilot.py``) subclass it and decide modes a
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -78,9 +79,11 @@ def rotate_yaw(xy: np.ndarray, yaw_rad: float) -> np.ndarray:
     return out
 
 
-def used_axes(type_mask: int, first_bit: int) -> np.ndarray:
-    """(3,) bool: which of the three fields starting at ``first_bit`` (1, 8 or 64) the mask uses."""
-    return np.array([not (type_mask & (first_bit << k)) for k in range(3)])
+@functools.lru_cache(maxsize=1024)
+def used_axes(type_mask: int, first_bit: int) -> tuple[bool, bool, bool]:
+    """Which of the three fields starting at ``first_bit`` (1, 8 or 64) the mask uses (cached: a node sends
+    the same few masks thousands of times a second)."""
+    return tuple(not (type_mask & (first_bit << k)) for k in range(3))
 
 
 BRAKE_SPEED_MPS = 0.5  # above this, holding starts with a braking phase (zero-velocity target)

@@ -75,6 +75,17 @@ def pack(enc: mavlink.MAVLink, msg: mavlink.MAVLink_message) -> bytes:
     return data
 
 
+def pack_row(enc: mavlink.MAVLink, cls: type, row: list) -> bytes:
+    """The message ``cls(*row)`` framed by ``enc``, without building it when unsigned (``row``: the field
+    values in wire order, as telemetry.ROWS gives them); the same bytes as ``pack(enc, cls(*row))``."""
+    if enc.signing.sign_outgoing:
+        return pack(enc, cls(*row))
+    data = mavlink_wire.frame(cls.id, cls.crc_extra, cls.unpacker.pack(*row), enc.seq, enc.srcSystem,
+                              enc.srcComponent)
+    enc.seq = (enc.seq + 1) % 256
+    return data
+
+
 class Decoder:
     """Per-vehicle MAVLink parser; ``decode`` returns accepted messages and counts the rest in ``stats``."""
 
@@ -229,6 +240,11 @@ class VehicleEndpoint:
     def send_frames(self, frames: list[bytes], addr: tuple) -> None:
         """MAVLink frames as few datagrams of up to DATAGRAM_BYTES each, in order (MAVLink allows several
         frames in a datagram; routers, autopilots and ground stations parse a datagram as a stream)."""
+        if not frames:
+            return
+        if sum(map(len, frames)) <= DATAGRAM_BYTES:   # the usual case: one datagram
+            self.send(b"".join(frames), addr)
+            return
         buf = b""
         for f in frames:
             if buf and len(buf) + len(f) > DATAGRAM_BYTES:

@@ -360,7 +360,7 @@ class Px4Autopilot(Autopilot):
         use_p, use_v, use_a = used_axes(m, 1), used_axes(m, 8), used_axes(m, 64)
         if (m & (POS_BITS | VEL_BITS | ACC_BITS)) == POS_BITS | VEL_BITS | ACC_BITS:
             return "no position, velocity or acceleration"
-        if use_a.any() and m & FORCE_BIT:
+        if any(use_a) and m & FORCE_BIT:
             return "force setpoints unsupported"
         # the used fields, NaN for the ignored ones (plain floats: 5,000 setpoints a second at 100 vehicles)
         pos, vel, acc = (tuple(float(x[k]) if u[k] else math.nan for k in range(3))

@@ -13,7 +13,7 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 
 from . import telemetry
 from .autopilot import FAILED
-from .network import pack
+from .network import pack, pack_row
 
 if TYPE_CHECKING:
     from .emulator import Emulator, Vehicle
@@ -68,9 +68,11 @@ class Router:
         its node asks) is heard by nobody."""
         emu = self.emu
         gpi = M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
-        packets = [pack(v.enc_relay, telemetry.global_position_int(emu, v))
-                   if v.streams[PEER_GUIDANCE].get(gpi, 0) > 0 and v.sysid not in self.muted
-                   else None for v in emu.vehicles]
+        heard = [v.i for v in emu.vehicles if v.streams[PEER_GUIDANCE].get(gpi, 0) > 0 and v.sysid not in self.muted]
+        packets: list[bytes | None] = [None] * emu.n
+        cls, rows = telemetry.ROWS[gpi]
+        for i, row in zip(heard, rows(emu, heard) if heard else ()):
+            packets[i] = pack_row(emu.vehicles[i].enc_relay, cls, row)
         rng, listeners = emu.cfg.relay_range_m, emu.cfg.relay_listeners
         if rng is not None:
             d = np.linalg.norm(emu.pos[:, None, :] - emu.pos[None, :, :], axis=2)

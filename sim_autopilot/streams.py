@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from . import telemetry
-from .network import pack
+from .network import pack, pack_row
 from .routing import PEER_GCS, PEER_GUIDANCE
 
 if TYPE_CHECKING:
@@ -75,19 +75,38 @@ class Streams:
                     self.set_interval(v, peer, msgid, self.default_steps(v, msgid, peer))
 
     def send_due(self, step: int) -> None:
-        """Send everything due at physics step ``step``: one datagram per vehicle and peer."""
+        """Send everything due at physics step ``step``: one datagram per vehicle and peer. The high-rate
+        messages (telemetry.ROWS) are built for all vehicles due at once; the frames keep the heap's order."""
         emu, heap = self.emu, self._heap
-        out: dict[tuple[int, int], list[bytes]] = {}
+        due = []
+        rows_of: dict[int, set[int]] = {}
         while heap and heap[0][0] <= step:
             _, _, i, peer, msgid, g = heapq.heappop(heap)
             v = emu.vehicles[i]
             if v.gen[peer].get(msgid) != g:
                 continue
-            msg = telemetry.build(emu, v, msgid) if v.endpoint is not None else None
-            if msg is not None:
-                out.setdefault((i, peer), []).append(pack(v.enc[peer], msg))
+            if v.endpoint is not None:
+                due.append((v, peer, msgid))
+                if msgid in telemetry.ROWS:
+                    rows_of.setdefault(msgid, set()).add(i)
             self._seq += 1
             heapq.heappush(heap, (step + v.streams[peer][msgid], self._seq, i, peer, msgid, g))
+        rows: dict[tuple[int, int], list] = {}
+        for msgid, vehicles in rows_of.items():
+            idx = sorted(vehicles)
+            for i, row in zip(idx, telemetry.ROWS[msgid][1](emu, idx)):
+                rows[msgid, i] = row
+        out: dict[tuple[int, int], list[bytes]] = {}
+        for v, peer, msgid in due:
+            row = rows.get((msgid, v.i))
+            if row is not None:
+                data = pack_row(v.enc[peer], telemetry.ROWS[msgid][0], row)
+            else:
+                msg = telemetry.build(emu, v, msgid)
+                if msg is None:
+                    continue
+                data = pack(v.enc[peer], msg)
+            out.setdefault((v.i, peer), []).append(data)
         for (i, peer), frames in out.items():
             v = emu.vehicles[i]
             v.endpoint.send_frames(frames, v.peers[peer])

@@ -33,10 +33,6 @@ SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL | 
            | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | M.MAV_SYS_STATUS_AHRS)
 
 
-def _i16(x: float) -> int:
-    return max(-32768, min(32767, int(round(x))))
-
-
 def _e7(deg: float) -> int:
     return int(round(float(deg) * 1e7))
 
@@ -99,34 +95,72 @@ def heartbeat(emu: Emulator, v: Vehicle):
     return M.MAVLink_heartbeat_message(typ, autopilot, base, custom, status, 3)
 
 
-def local_position_ned(emu: Emulator, v: Vehicle):
-    i = v.i
-    p = emu.pos[i] - v.offset_ned_m
+def offsets(emu: Emulator) -> np.ndarray:
+    """(N, 3) EKF origins of every vehicle in the shared frame (fixed at construction), stacked once."""
+    off = getattr(emu, "_offsets", None)
+    if off is None:
+        off = emu._offsets = np.array([v.offset_ned_m for v in emu.vehicles], dtype=float).reshape(-1, 3)
+    return off
+
+
+# The high-rate messages are built for every vehicle due in a step at once (numpy over the vehicles), as
+# rows of field values in the message's wire order; the one-vehicle builders below are the same rows.
+def local_position_ned_rows(emu: Emulator, idx: list[int]) -> list[list]:
+    p = emu.pos[idx] - offsets(emu)[idx]
     if emu.cfg.noise_sigma_m > 0:
-        p = p + emu.cfg.noise_sigma_m * emu.rng.standard_normal(3)
-    vel = emu.vel[i]
-    return M.MAVLink_local_position_ned_message(emu.time_boot_ms, p[0], p[1], p[2], vel[0], vel[1], vel[2])
+        p = p + emu.cfg.noise_sigma_m * emu.rng.standard_normal(p.shape)
+    rows = np.concatenate([p, emu.vel[idx]], axis=1).tolist()
+    t = emu.time_boot_ms
+    return [[t, *r] for r in rows]
+
+
+def _i16(x: np.ndarray) -> np.ndarray:
+    return np.clip(np.rint(x), -32768, 32767)
+
+
+def global_position_int_rows(emu: Emulator, idx: list[int]) -> list[list]:
+    lat, lon, alt = geodetic(emu)
+    vehicles = emu.vehicles
+    home_d = np.array([vehicles[i].ap.home_ned_m[2] for i in idx], dtype=float)
+    rel_alt_m = -(emu.pos[idx, 2] - offsets(emu)[idx, 2] - home_d)
+    cols = np.stack([np.rint(lat[idx] * 1e7), np.rint(lon[idx] * 1e7), np.rint(alt[idx] * 1000),
+                     np.rint(rel_alt_m * 1000), *_i16(emu.vel[idx] * 100).T,
+                     np.mod(np.rint(np.degrees(emu.yaw[idx]) * 100), 36000)], axis=1).astype(np.int64).tolist()
+    t = emu.time_boot_ms
+    return [[t, *r] for r in cols]
+
+
+def attitude_rows(emu: Emulator, idx: list[int]) -> list[list]:
+    """Roll and pitch of the thrust vector that produces the applied acceleration (no attitude dynamics)."""
+    yaw = emu.yaw[idx]
+    a = emu.acc[idx]
+    c, s = np.cos(yaw), np.sin(yaw)
+    fwd, right = c * a[:, 0] + s * a[:, 1], -s * a[:, 0] + c * a[:, 1]
+    g = G_MPS2 - a[:, 2]
+    rows = np.stack([np.arctan2(right, g), -np.arctan2(fwd, g), yaw], axis=1).tolist()
+    t = emu.time_boot_ms
+    return [[t, *r, 0.0, 0.0, 0.0] for r in rows]
+
+
+# msgid -> (message class, rows builder); the classes' constructor order is their wire order
+ROWS: dict[int, tuple[type, Callable]] = {
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: (M.MAVLink_local_position_ned_message, local_position_ned_rows),
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: (M.MAVLink_global_position_int_message, global_position_int_rows),
+    M.MAVLINK_MSG_ID_ATTITUDE: (M.MAVLink_attitude_message, attitude_rows),
+}
+assert all(cls.fieldnames == cls.ordered_fieldnames and not any(cls.array_lengths) for cls, _ in ROWS.values())
+
+
+def local_position_ned(emu: Emulator, v: Vehicle):
+    return M.MAVLink_local_position_ned_message(*local_position_ned_rows(emu, [v.i])[0])
 
 
 def global_position_int(emu: Emulator, v: Vehicle):
-    lat, lon, alt = geodetic(emu)
-    i = v.i
-    vn, ve, vd = emu.vel[i]
-    rel_alt_m = -(emu.pos[i, 2] - v.offset_ned_m[2] - v.ap.home_ned_m[2])
-    return M.MAVLink_global_position_int_message(
-        emu.time_boot_ms, _e7(lat[i]), _e7(lon[i]), int(round(alt[i] * 1000)), int(round(rel_alt_m * 1000)),
-        _i16(vn * 100), _i16(ve * 100), _i16(vd * 100), int(round(math.degrees(emu.yaw[i]) * 100)) % 36000)
+    return M.MAVLink_global_position_int_message(*global_position_int_rows(emu, [v.i])[0])
 
 
 def attitude(emu: Emulator, v: Vehicle):
-    """Roll and pitch of the thrust vector that produces the applied acceleration (no attitude dynamics)."""
-    i = v.i
-    yaw = float(emu.yaw[i])
-    an, ae, ad = emu.acc[i]
-    c, s = math.cos(yaw), math.sin(yaw)
-    fwd, right = c * an + s * ae, -s * an + c * ae
-    g = G_MPS2 - ad
-    return M.MAVLink_attitude_message(emu.time_boot_ms, math.atan2(right, g), -math.atan2(fwd, g), yaw, 0.0, 0.0, 0.0)
+    return M.MAVLink_attitude_message(*attitude_rows(emu, [v.i])[0])
 
 
 def sys_status(emu: Emulator, v: Vehicle):

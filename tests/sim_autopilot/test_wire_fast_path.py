@@ -79,3 +79,57 @@ def test_geodetic_projector_agrees_with_pymap3d():
         want, got = ned_to_geodetic(ned, home), GeodeticProjector(home)(ned)
         assert np.abs(got[0] - want[0]).max() < 1e-9 and np.abs(got[1] - want[1]).max() < 1e-9
         assert np.abs(got[2] - want[2]).max() < 1e-6
+
+
+def test_batched_telemetry_rows_are_the_one_vehicle_messages_byte_for_byte():
+    """Streams and the relay build LOCAL_POSITION_NED, GLOBAL_POSITION_INT and ATTITUDE for all vehicles due
+    at once (telemetry.ROWS) and frame them without pymavlink objects (network.pack_row): the same values as
+    the per-vehicle formulas and the same bytes as pymavlink's packer."""
+    import math
+
+    import numpy as np
+
+    from sim_autopilot import telemetry
+    from sim_autopilot.config import EmulatorConfig
+    from sim_autopilot.emulator import Emulator
+
+    emu = Emulator(EmulatorConfig(origins="per-vehicle"), n=7)
+    rng = np.random.default_rng(11)
+    sw = emu.swarm
+    sw.pos = rng.normal(0.0, 30.0, (7, 3))
+    sw.vel = rng.normal(0.0, 4.0, (7, 3))
+    sw.vel[0] = (400.0, -400.0, 0.0)          # beyond int16 at cm/s: clamped
+    sw.acc = rng.normal(0.0, 3.0, (7, 3))
+    sw.yaw = rng.uniform(-math.pi, math.pi, 7)
+    emu.t_s = 12.3456
+    idx = list(range(7))
+    for msgid, (cls, rows_of) in telemetry.ROWS.items():
+        rows = rows_of(emu, idx)
+        for v in emu.vehicles:
+            assert rows[v.i] == rows_of(emu, [v.i])[0]
+            enc, ref = network.new_encoder(v.sysid), M.MAVLink(None, v.sysid, 1)
+            for _ in range(3):
+                ref.seq = enc.seq
+                assert network.pack_row(enc, cls, rows[v.i]) == cls(*rows[v.i]).pack(ref)
+    lat, lon, alt = telemetry.geodetic(emu)
+    for v in emu.vehicles:     # the per-vehicle formulas the rows replace
+        i = v.i
+        lpn = telemetry.local_position_ned(emu, v)
+        assert np.allclose([lpn.x, lpn.y, lpn.z], sw.pos[i] - v.offset_ned_m) and lpn.time_boot_ms == 12346
+        gpi = telemetry.global_position_int(emu, v)
+        rel = -(sw.pos[i, 2] - v.offset_ned_m[2] - v.ap.home_ned_m[2])
+        assert (gpi.lat, gpi.lon, gpi.alt, gpi.relative_alt) == (
+            int(round(lat[i] * 1e7)), int(round(lon[i] * 1e7)), int(round(alt[i] * 1000)), int(round(rel * 1000)))
+        assert [gpi.vx, gpi.vy, gpi.vz] == [max(-32768, min(32767, int(round(x * 100)))) for x in sw.vel[i]]
+        assert gpi.hdg == int(round(math.degrees(sw.yaw[i]) * 100)) % 36000
+        att = telemetry.attitude(emu, v)
+        c, s = math.cos(sw.yaw[i]), math.sin(sw.yaw[i])
+        an, ae, ad = sw.acc[i]
+        g = telemetry.G_MPS2 - ad
+        assert math.isclose(att.roll, math.atan2(-s * an + c * ae, g), abs_tol=1e-12)
+        assert math.isclose(att.pitch, -math.atan2(c * an + s * ae, g), abs_tol=1e-12)
+    signed = network.new_encoder(3, key=bytes(32))
+    frame = network.pack_row(signed, M.MAVLink_attitude_message, [5, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0])
+    rx = M.MAVLink(None)
+    rx.signing.secret_key = bytes(32)
+    assert rx.parse_buffer(frame)[0]._signed
