@@ -71,7 +71,7 @@ class Router:
         heard = [v.i for v in emu.vehicles if v.streams[PEER_GUIDANCE].get(gpi, 0) > 0 and v.sysid not in self.muted]
         packets: list[bytes | None] = [None] * emu.n
         cls, rows = telemetry.ROWS[gpi]
-        for i, row in zip(heard, rows(emu, heard) if heard else ()):
+        for i, row in zip(heard, rows(emu, heard) if heard else (), strict=True):
             packets[i] = pack_row(emu.vehicles[i].enc_relay, cls, row)
         rng, listeners = emu.cfg.relay_range_m, emu.cfg.relay_listeners
         if rng is not None:

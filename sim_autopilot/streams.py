@@ -94,7 +94,7 @@ class Streams:
         rows: dict[tuple[int, int], list] = {}
         for msgid, vehicles in rows_of.items():
             idx = sorted(vehicles)
-            for i, row in zip(idx, telemetry.ROWS[msgid][1](emu, idx)):
+            for i, row in zip(idx, telemetry.ROWS[msgid][1](emu, idx), strict=True):
                 rows[msgid, i] = row
         out: dict[tuple[int, int], list[bytes]] = {}
         for v, peer, msgid in due:

@@ -103,7 +103,7 @@ def test_batched_telemetry_rows_are_the_one_vehicle_messages_byte_for_byte():
     sw.yaw = rng.uniform(-math.pi, math.pi, 7)
     emu.t_s = 12.3456
     idx = list(range(7))
-    for msgid, (cls, rows_of) in telemetry.ROWS.items():
+    for cls, rows_of in telemetry.ROWS.values():
         rows = rows_of(emu, idx)
         for v in emu.vehicles:
             assert rows[v.i] == rows_of(emu, [v.i])[0]
