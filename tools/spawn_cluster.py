@@ -204,15 +204,16 @@ class Progress:
     def __init__(self, scenario, send, quiet_streams: bool = False) -> None:
         from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-        from apf_guidance.frames import GeoOrigin, geodetic_to_ned
+        from apf_guidance.frames import GeoOrigin, NedProjector
         from apf_guidance.mavlink_wire import parse_stream
         from apf_guidance.node.link import skip_frames
 
-        self._to_ned, self._skip, self._parse = geodetic_to_ned, skip_frames, parse_stream
+        self._skip, self._parse = skip_frames, parse_stream
 
         self.sc = scenario
         self.send = send                      # (bytes, addr) -> None, towards a vehicle
         self.home = GeoOrigin(scenario.home_lat_deg, scenario.home_lon_deg, scenario.home_alt_msl_m)
+        self._to_ned = NedProjector(self.home)   # plain floats: ~500 GLOBAL_POSITION_INT a second at 100
         self.final = scenario.formations[scenario.schedule[-1].formation]
         self.pos: dict = {}                   # sysid -> NED position (numpy)
         self.heartbeats: set[int] = set()
@@ -250,7 +251,7 @@ class Progress:
             if mid == 33:
                 sid = m.get_srcSystem()
                 if sid in self.sc.sysids:
-                    self.pos[sid] = self._to_ned(m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3, self.home)
+                    self.pos[sid] = self._to_ned(m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3)
                     self.t_s = max(self.t_s, m.time_boot_ms * 1e-3)
                 self._heard[sid] = time.monotonic()
             elif mid == 253:
@@ -660,7 +661,12 @@ def _fly(args, sc, out, py, kids, gcs_addrs, stats_path, timeout_sim, tty, netpl
                  if args.single_process and netplan is None and sc.n > 2 else []), *args.emulator_arg]
     # behind routers on loopback, node S listens on BASE+2000+S (BASE+S is its router's flight-controller side)
     node_base = args.base_port + 2000 if netplan is not None else args.base_port
-    node_common = ["--base-port", str(node_base), "--config", str(sc.source), *signing_arg, *args.node_arg]
+    # no ground station hears the cluster (--gcs-out none, no live view): the nodes' DEBUG_VECT, which only a
+    # ground station shows, stay off (100 vehicles: 1,500 messages a second built, forwarded and read unused);
+    # a --node-arg --debug-vectors HZ of the user's comes later and wins
+    quiet_vectors = [] if gcs_addrs else ["--debug-vectors", "0"]
+    node_common = ["--base-port", str(node_base), "--config", str(sc.source), *signing_arg, *quiet_vectors,
+                   *args.node_arg]
     if not args.no_arm:
         node_common.append("--arm")
     status = 1

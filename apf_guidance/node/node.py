@@ -349,8 +349,8 @@ class GuidanceNode:
 
     def _track_stale_hold(self, now: float, res: TickResult, row: int) -> None:
         """The hold for stale neighbours: counted (stats) and one log line where it starts and ends."""
-        ids = np.zeros(0, dtype=np.int64) if res.stale_ids is None else res.stale_ids
-        self.stats.neighbours_stale = int(np.count_nonzero(ids != self.sysid))
+        ids = res.stale_ids
+        self.stats.neighbours_stale = 0 if ids is None or not ids.size else int(np.count_nonzero(ids != self.sysid))
         hold = res.stale_hold is not None and bool(res.stale_hold[row])
         if self.holding_stale:
             self.stats.hold_stale_s += max(0.0, now - self._hold_last_t)
