@@ -276,8 +276,8 @@ def open_endpoint(index: int, port: int, faults: LinkFaults, rng: random.Random,
     try:
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         sock.bind((HOST, port))
-    except OSError:
+    except OSError as err:
         sock.close()
-        raise
+        raise OSError(err.errno, f"{err.strerror} ({HOST}:{port})") from err
     sock.setblocking(False)
     return VehicleEndpoint(index, sock, faults, rng, delay, now_s, on_late)

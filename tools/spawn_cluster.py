@@ -198,6 +198,18 @@ class StopSignals:
 PROGRESS_MSG_IDS = frozenset({0, 33, 253})
 
 
+def _cannot_bind(log_path: Path) -> str | None:
+    """The emulator's own line when it exited because it could not bind its sockets, else None."""
+    try:
+        lines = log_path.read_text(errors="replace").splitlines()
+    except OSError:
+        return None
+    for line in reversed(lines):
+        if "cannot open sockets:" in line:
+            return line.split("cannot open sockets:", 1)[1].strip()
+    return None
+
+
 class Progress:
     """Live view from the GCS link: GLOBAL_POSITION_INT of every vehicle, in the swarm frame."""
 
@@ -692,7 +704,15 @@ def _fly(args, sc, out, py, kids, gcs_addrs, stats_path, timeout_sim, tty, netpl
             print(f"spawn_cluster.py: live view: open ws://127.0.0.1:{args.live} in Foxglove "
                   f"(layout configs/foxglove/cluster_layout.json; log {out}/live.log)", flush=True)
         kids.start("emulator", emu_cmd, out / "emulator.log")
-        if not wait_for_emulator() and kids.procs["emulator"].poll() is not None and "--log" in emu_cmd:
+        up = wait_for_emulator()
+        if not up and kids.procs["emulator"].poll() is not None and _cannot_bind(out / "emulator.log"):
+            # its ports are taken (another cluster, a ground station or SITL on them): no retry, no summary
+            kids.procs["emulator"]._logfile.close()  # type: ignore[attr-defined]
+            why = _cannot_bind(out / "emulator.log")
+            print(f"spawn_cluster.py: the emulator cannot bind its UDP ports ({why}): another cluster or program "
+                  f"holds them; stop it or pick another --base-port", file=sys.stderr)
+            return 1
+        if not up and kids.procs["emulator"].poll() is not None and "--log" in emu_cmd:
             # an emulator that cannot write its ground-truth log: fly without it (node logs only)
             print("spawn_cluster.py: the emulator failed with --log; running it without a ground-truth log "
                   f"(see {out}/emulator-failed.log)", file=sys.stderr)

@@ -192,6 +192,23 @@ def test_a_ground_station_holding_the_default_port_does_not_stop_the_run(tmp_pat
     _assert_interrupted(c, rc, signal.SIGTERM)
 
 
+def test_a_vehicle_port_taken_by_another_program_is_named_and_nothing_flies(tmp_path):
+    base = free_base_port(8)
+    holder = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    holder.bind(("127.0.0.1", base + 1000 + 2))    # vehicle 2's socket (base + 1000 + sysid)
+    try:
+        p = subprocess.run([sys.executable, str(REPO / "tools" / "spawn_cluster.py"), "--scenario", str(THREE),
+                            "--out", str(tmp_path / "run"), "--no-figures", "--base-port", str(base)],
+                           capture_output=True, text=True, cwd=REPO, timeout=120)
+    finally:
+        holder.close()
+    assert p.returncode == 1
+    assert f"cannot bind its UDP ports ([Errno 98] Address already in use (127.0.0.1:{base + 1002}))" in p.stderr
+    assert "pick another --base-port" in p.stderr
+    assert "guidance process(es) started" not in p.stdout + p.stderr      # no node was started
+    assert "ground-truth log" not in p.stderr and "Traceback" not in p.stderr
+
+
 def test_each_run_gets_its_own_folder_and_an_explicit_out_is_moved_aside(tmp_path):
     sys.path.insert(0, str(REPO / "tools"))
     import spawn_cluster
