@@ -142,7 +142,6 @@ class Emulator:
         self._stop = False
         self._geo_step = -1
         self._geo = None
-        self._views = None             # (pos, vel, local positions, velocities, on ground): view()
         self._home_geo: dict = {}    # vehicle index -> (home key, its geodetic position): telemetry.home_position
         self.ready = threading.Event()
         self.stepped = threading.Condition()  # notified after every batch of physics steps (testing.py)
@@ -192,14 +191,8 @@ class Emulator:
         return int(round(self.t_s * 1000)) & 0xFFFFFFFF
 
     def view(self, v: Vehicle) -> VehicleView:
-        """What ``v``'s autopilot senses now. Positions and velocities of all vehicles are converted once per
-        physics step (each step makes new arrays; the views hold rows of copies, never the live state)."""
-        pos, vel = self.swarm.pos, self.swarm.vel
-        c = self._views
-        if c is None or c[0] is not pos or c[1] is not vel:
-            c = self._views = (pos, vel, pos - telemetry.offsets(self), vel.copy(), (pos[:, 2] >= -0.01).tolist())
         i = v.i
-        return VehicleView(c[2][i], c[3][i], float(self.yaw[i]), c[4][i])
+        return VehicleView(self.pos[i] - v.offset_ned_m, self.vel[i].copy(), float(self.yaw[i]), self.swarm.on_ground(i))
 
     def sync(self, v: Vehicle) -> None:
         """Apply the autopilot's current target to the physics, and flush its outbox."""
