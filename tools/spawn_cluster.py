@@ -675,7 +675,7 @@ def _fly(args, sc, out, py, kids, gcs_addrs, stats_path, timeout_sim, tty, netpl
     node_base = args.base_port + 2000 if netplan is not None else args.base_port
     # no ground station hears the cluster (--gcs-out none, no live view): the nodes' DEBUG_VECT, which only a
     # ground station shows, stay off (100 vehicles: 1,500 messages a second built, forwarded and read unused);
-    # a --node-arg --debug-vectors HZ of the user's comes later and wins
+    # the user's --node-arg=--debug-vectors --node-arg=HZ comes later and wins
     quiet_vectors = [] if gcs_addrs else ["--debug-vectors", "0"]
     node_common = ["--base-port", str(node_base), "--config", str(sc.source), *signing_arg, *quiet_vectors,
                    *args.node_arg]
