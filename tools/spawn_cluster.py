@@ -199,13 +199,14 @@ PROGRESS_MSG_IDS = frozenset({0, 33, 253})
 
 
 def _cannot_bind(log_path: Path) -> str | None:
-    """The emulator's own line when it exited because it could not bind its sockets, else None."""
+    """The emulator's own reason when it exited because it could not bind a vehicle's socket (its bind
+    error names the address), else None: an emulator that failed on its log file is retried without it."""
     try:
         lines = log_path.read_text(errors="replace").splitlines()
     except OSError:
         return None
     for line in reversed(lines):
-        if "cannot open sockets:" in line:
+        if "cannot open sockets:" in line and "(127.0.0.1:" in line:
             return line.split("cannot open sockets:", 1)[1].strip()
     return None
 

@@ -207,6 +207,12 @@ def test_a_vehicle_port_taken_by_another_program_is_named_and_nothing_flies(tmp_
     assert "pick another --base-port" in p.stderr
     assert "guidance process(es) started" not in p.stdout + p.stderr      # no node was started
     assert "ground-truth log" not in p.stderr and "Traceback" not in p.stderr
+    sys.path.insert(0, str(REPO / "tools"))
+    import spawn_cluster
+
+    log = tmp_path / "emulator.log"     # an emulator that failed on its log file is retried without it instead
+    log.write_text("sim-autopilot: cannot open sockets: [Errno 13] Permission denied: '/x/emulator.mcap'\n")
+    assert spawn_cluster._cannot_bind(log) is None
 
 
 def test_each_run_gets_its_own_folder_and_an_explicit_out_is_moved_aside(tmp_path):
