@@ -168,6 +168,8 @@ class Emulator:
             v.decoder = Decoder(v.stats, self.key)
             self.vehicles.append(v)
             self.by_sysid[s] = v
+        # every vehicle's EKF origin in the shared frame, stacked for the telemetry built for all at once
+        self.offsets_ned_m = np.array([v.offset_ned_m for v in self.vehicles], dtype=float).reshape(-1, 3)
 
     # ================================================================== state (the physics arrays)
     @property

@@ -240,19 +240,16 @@ class VehicleEndpoint:
     def send_frames(self, frames: list[bytes], addr: tuple) -> None:
         """MAVLink frames as few datagrams of up to DATAGRAM_BYTES each, in order (MAVLink allows several
         frames in a datagram; routers, autopilots and ground stations parse a datagram as a stream)."""
-        if not frames:
-            return
-        if sum(map(len, frames)) <= DATAGRAM_BYTES:   # the usual case: one datagram
-            self.send(b"".join(frames), addr)
-            return
-        buf = b""
+        chunk: list[bytes] = []
+        size = 0
         for f in frames:
-            if buf and len(buf) + len(f) > DATAGRAM_BYTES:
-                self.send(buf, addr)
-                buf = b""
-            buf += f
-        if buf:
-            self.send(buf, addr)
+            if chunk and size + len(f) > DATAGRAM_BYTES:
+                self.send(b"".join(chunk), addr)
+                chunk, size = [], 0
+            chunk.append(f)
+            size += len(f)
+        if chunk:
+            self.send(b"".join(chunk), addr)
 
     def _sendto(self, data: bytes, addr: tuple) -> None:
         if self.closed:

@@ -95,18 +95,10 @@ def heartbeat(emu: Emulator, v: Vehicle):
     return M.MAVLink_heartbeat_message(typ, autopilot, base, custom, status, 3)
 
 
-def offsets(emu: Emulator) -> np.ndarray:
-    """(N, 3) EKF origins of every vehicle in the shared frame (fixed at construction), stacked once."""
-    off = getattr(emu, "_offsets", None)
-    if off is None:
-        off = emu._offsets = np.array([v.offset_ned_m for v in emu.vehicles], dtype=float).reshape(-1, 3)
-    return off
-
-
 # The high-rate messages are built for every vehicle due in a step at once (numpy over the vehicles), as
 # rows of field values in the message's wire order; the one-vehicle builders below are the same rows.
 def local_position_ned_rows(emu: Emulator, idx: list[int]) -> list[list]:
-    p = emu.pos[idx] - offsets(emu)[idx]
+    p = emu.pos[idx] - emu.offsets_ned_m[idx]
     if emu.cfg.noise_sigma_m > 0:
         p = p + emu.cfg.noise_sigma_m * emu.rng.standard_normal(p.shape)
     rows = np.concatenate([p, emu.vel[idx]], axis=1).tolist()
@@ -122,7 +114,7 @@ def global_position_int_rows(emu: Emulator, idx: list[int]) -> list[list]:
     lat, lon, alt = geodetic(emu)
     vehicles = emu.vehicles
     home_d = np.array([vehicles[i].ap.home_ned_m[2] for i in idx], dtype=float)
-    rel_alt_m = -(emu.pos[idx, 2] - offsets(emu)[idx, 2] - home_d)
+    rel_alt_m = -(emu.pos[idx, 2] - emu.offsets_ned_m[idx, 2] - home_d)
     cols = np.stack([np.rint(lat[idx] * 1e7), np.rint(lon[idx] * 1e7), np.rint(alt[idx] * 1000),
                      np.rint(rel_alt_m * 1000), *_i16(emu.vel[idx] * 100).T,
                      np.mod(np.rint(np.degrees(emu.yaw[idx]) * 100), 36000)], axis=1).astype(np.int64).tolist()

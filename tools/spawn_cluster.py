@@ -706,10 +706,9 @@ def _fly(args, sc, out, py, kids, gcs_addrs, stats_path, timeout_sim, tty, netpl
                   f"(layout configs/foxglove/cluster_layout.json; log {out}/live.log)", flush=True)
         kids.start("emulator", emu_cmd, out / "emulator.log")
         up = wait_for_emulator()
-        if not up and kids.procs["emulator"].poll() is not None and _cannot_bind(out / "emulator.log"):
+        why = None if up or kids.procs["emulator"].poll() is None else _cannot_bind(out / "emulator.log")
+        if why is not None:
             # its ports are taken (another cluster, a ground station or SITL on them): no retry, no summary
-            kids.procs["emulator"]._logfile.close()  # type: ignore[attr-defined]
-            why = _cannot_bind(out / "emulator.log")
             print(f"spawn_cluster.py: the emulator cannot bind its UDP ports ({why}): another cluster or program "
                   f"holds them; stop it or pick another --base-port", file=sys.stderr)
             return 1
