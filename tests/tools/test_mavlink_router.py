@@ -53,13 +53,19 @@ def _conf_text(plan) -> str:
 
 
 class _Udp:
-    def __init__(self, port: int, sysid: int, compid: int) -> None:
+    """A fake flight controller, node or peer. It hears only datagrams from the router's own sockets
+    (``from_ports``): a port probed free may still be another test's send target (an emulator in another
+    xdist worker streaming to a ground-station port nobody binds), and its traffic is not the router's."""
+
+    def __init__(self, port: int, sysid: int, compid: int, from_ports: frozenset[int]) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", port))
         self.sock.settimeout(0.05)
         self.mav = mavlink.MAVLink(None, sysid, compid)
         self.mav.robust_parsing = True
         self.peer = None
+        self.from_ports = from_ports
+        self.foreign = 0                     # datagrams from elsewhere, dropped
 
     def send(self, msg, addr=None) -> None:
         self.sock.sendto(msg.pack(self.mav), addr or self.peer)
@@ -70,6 +76,9 @@ class _Udp:
             try:
                 data, addr = self.sock.recvfrom(4096)
             except TimeoutError:
+                continue
+            if addr[1] not in self.from_ports:
+                self.foreign += 1
                 continue
             self.peer = addr
             out += self.mav.parse_buffer(data) or []
@@ -90,7 +99,8 @@ def routed(tmp_path):
     stop = threading.Event()
     th = threading.Thread(target=router.run, args=(stop.is_set, tmp_path / "router.json"), daemon=True)
     th.start()
-    fc, node, peer = _Udp(0, 1, 1), _Udp(p_node, 1, 191), _Udp(p_peer, 2, 1)
+    ports = frozenset(ep.sock.getsockname()[1] for ep in router.endpoints)
+    fc, node, peer = _Udp(0, 1, 1, ports), _Udp(p_node, 1, 191, ports), _Udp(p_peer, 2, 1, ports)
     try:
         yield router, fc, node, peer, ("127.0.0.1", p_fc), ("127.0.0.1", p_mesh), tmp_path / "router.json"
     finally:
