@@ -98,6 +98,7 @@ class NavigationField:
         self.grad = np.zeros((len(goals), *self.shape, 3), dtype=np.float32)
         self.reachable = np.ones(len(goals), dtype=bool)
         r0 = self.cell
+        cell_index = np.indices(self.shape)
         for gi, goal in enumerate(goals):
             dgoal = np.linalg.norm(grid - goal, axis=1).reshape(self.shape)
             # never block the goal's own neighbourhood (only the solid itself)
@@ -118,8 +119,7 @@ class NavigationField:
                 continue
             idx = ndimage.distance_transform_edt(unreached, return_distances=False, return_indices=True)
             near = tuple(idx)
-            fill = d_free[near] + self.cell * np.sqrt(sum((idx[k] - np.indices(self.shape)[k]) ** 2
-                                                           for k in range(3)))
+            fill = d_free[near] + self.cell * np.sqrt(sum((idx[k] - cell_index[k]) ** 2 for k in range(3)))
             full = np.where(unreached, fill, d_free)
             self.distance[gi] = full
             gx, gy, gz = np.gradient(full, self.cell)
@@ -203,8 +203,11 @@ class RowNavigation:
         force = -k_att * (pos - goals)
         weight = np.zeros(len(pos))
         navs = [self.navigations[r] for r in rows]
-        for nav in {id(x): x for x in navs if x is not None}.values():
-            sel = np.flatnonzero([x is nav for x in navs])
+        distinct = {id(x): x for x in navs if x is not None}
+        for nav in distinct.values():
+            # one field shared by every row (the many-node process builds one for all its nodes): no search
+            sel = (np.arange(len(rows)) if len(distinct) == 1 and None not in navs
+                   else np.flatnonzero([x is nav for x in navs]))
             idx = nav.index_of(goals[sel])
             ok = idx >= 0
             if ok.any():

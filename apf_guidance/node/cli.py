@@ -254,11 +254,15 @@ async def run_nodes(args: argparse.Namespace, sysids: list[int], scenario, cfg) 
     import asyncio
     import gc
 
+    import numpy as np
+
     from ..logging_mcap import RunLogWriter
     from .config import NodeSettings
     from .link import open_link
+    from .mission import takeoff_slots
     from .node import GuidanceNode, TickBatcher
     from .systemd import SystemdNotifier
+    from .tick import goals_navigation, node_goals
     from .world import SwarmFrame, Traffic, swarm_roles
 
     many = len(sysids) > 1
@@ -276,6 +280,13 @@ async def run_nodes(args: argparse.Namespace, sysids: list[int], scenario, cfg) 
     writers = []
     # many nodes: the ticks due together run as one vectorised call, batches at least T/2 apart
     batcher = TickBatcher(defer=many, min_interval_s=0.5 * scenario.params.dt_s if many else 0.0)
+    # many nodes: one geodesic field of all their goals, each goal solved once (a node alone builds its own)
+    navigation = None
+    if many:
+        takeoff = takeoff_slots(scenario, args.takeoff_alt)
+        rows = [scenario.index_of(sid) for sid in sysids]
+        navigation = goals_navigation(scenario.params, scenario,
+                                      np.vstack([node_goals(scenario, i, takeoff[i]) for i in rows]))
     try:
         for k, sid in enumerate(sysids):
             if args.connect:
@@ -311,7 +322,8 @@ async def run_nodes(args: argparse.Namespace, sysids: list[int], scenario, cfg) 
             if skip_ids and hasattr(link, "skip_ids"):
                 link.skip_ids, link.keep_src = skip_ids, keep_src
             node = GuidanceNode(settings, scenario, cfg, link, traffic=shared, traffic_owner=role.owner,
-                                traffic_sources=role.sources, log_writer=writer, batcher=batcher)
+                                traffic_sources=role.sources, log_writer=writer, batcher=batcher,
+                                shared_navigation=navigation)
             nodes.append(node)
             watches.append(HeartbeatWatch(node, where))
             places.append((where, flag))

@@ -28,15 +28,22 @@ from ..scenario import Scenario
 from ..schedule import next_step
 
 
+def takeoff_slots(scenario: Scenario, takeoff_alt_m: float | None) -> np.ndarray:
+    """Every vehicle's take-off point (N,3), local NED m: its start slot, at ``takeoff_alt_m`` (metres above
+    the origin, z = -|alt|) when given, else at the scenario's start altitude."""
+    starts = np.array(scenario.starts_ned_m, dtype=float)
+    if takeoff_alt_m is not None:
+        starts[:, 2] = -abs(takeoff_alt_m)
+    return starts
+
+
 class Mission:
     def __init__(self, scenario: Scenario, sysid: int, takeoff_alt_m: float | None,
                  start_tolerance_m: float, start_timeout_s: float) -> None:
         self.scenario = scenario
         self.sysid = sysid
         self.index = scenario.index_of(sysid)
-        starts = np.array(scenario.starts_ned_m, dtype=float)
-        if takeoff_alt_m is not None:
-            starts[:, 2] = -abs(takeoff_alt_m)
+        starts = takeoff_slots(scenario, takeoff_alt_m)
         self.takeoff_slots = starts
         self.takeoff_point = starts[self.index]
         self.start_tolerance_m = start_tolerance_m

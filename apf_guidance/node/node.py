@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from ..frames import GeoOrigin
+from ..navigation import GoalNavigation
 from ..scenario import Scenario
 from . import protocol as pr
 from .autopilot_limits import AutopilotLimits
@@ -41,7 +42,7 @@ from .mission import Mission
 from .node_log import NodeLog
 from .protocol import MAV_CMD_USER_1, formation_crc
 from .stats import TickStats
-from .tick import NeighbourView, TickBatcher, TickResult, node_navigation, tick_setup
+from .tick import NeighbourView, TickBatcher, TickResult, node_goals, node_navigation, tick_setup
 from .vehicle import VehicleManager, decode_heartbeat
 from .world import OwnPicture, OwnState, SwarmFrame, SwarmRole, Traffic
 
@@ -56,12 +57,15 @@ log = logging.getLogger("apf_guidance.node")
 class GuidanceNode:
     """One vehicle's guidance. ``traffic`` may be shared by the nodes of one process: ``traffic_owner``
     nodes feed it with every neighbour and threat they hear; ``traffic_sources`` limits a non-owner to
-    the neighbours of those sysids (``world.SwarmRole``). ``log_writer`` is a RunLogWriter or None."""
+    the neighbours of those sysids (``world.SwarmRole``). ``log_writer`` is a RunLogWriter or None.
+    ``shared_navigation``: a geodesic field that holds this node's goals among others' (one per process);
+    None: the node builds its own."""
 
     def __init__(self, settings: NodeSettings, scenario: Scenario, cfg: GuidanceSection, link: Link,
                  traffic: Traffic | None = None, traffic_owner: bool = True,
                  traffic_sources: frozenset[int] = frozenset(), log_writer: Any = None,
-                 wall: Callable[[], float] = time.perf_counter, batcher: TickBatcher | None = None) -> None:
+                 wall: Callable[[], float] = time.perf_counter, batcher: TickBatcher | None = None,
+                 shared_navigation: GoalNavigation | None = None) -> None:
         self.settings, self.scenario, self.cfg, self.link = settings, scenario, cfg, link
         self.sysid = settings.sysid
         self.params = scenario.params
@@ -100,8 +104,15 @@ class GuidanceNode:
         self.holding_stale = False       # braking/holding for a stale formation neighbour (tick.hold_for_stale)
         self._hold_since: float | None = None
         self._hold_last_t = 0.0
-        # method: safe: the geodesic field of this node's own goals, built here, before anything flies
-        self.navigation = node_navigation(self.params, scenario, self.mission.index, self.mission.takeoff_point)
+        # method: safe: the geodesic field of this node's own goals, built here, before anything flies (or the
+        # field a many-node process built for all its nodes' goals)
+        if shared_navigation is None:
+            self.navigation = node_navigation(self.params, scenario, self.mission.index, self.mission.takeoff_point)
+        else:
+            own = node_goals(scenario, self.mission.index, self.mission.takeoff_point)
+            if (shared_navigation.index_of(own) < 0).any():
+                raise ValueError(f"sysid {self.sysid}: the shared navigation field lacks some of its goals")
+            self.navigation = shared_navigation
         self.setup = tick_setup(self.params, self.scenario, self.cfg, self.limits, self.navigation)
         self._handlers: dict[type, Callable[[Any, float, Any], None]] = {
             pr.OwnPosition: self._on_own_position, pr.NeighbourPosition: self._on_neighbour,

@@ -184,19 +184,33 @@ def hold_for_stale(res: TickResult, sysids: np.ndarray, pos: np.ndarray, vel_mea
     return dataclasses.replace(res, accel_ned_mps2=acc, vel_target_ned_mps=vel)
 
 
-def node_navigation(params: ApfParams, scenario: Any, index: int, takeoff_ned_m: np.ndarray) -> GoalNavigation | None:
-    """The geodesic field of one node's own goals (its slot ``index`` in every formation of the config, and its
-    take-off point), built once at start-up, before the node arms: every goal a node flies to comes from
-    its config (a formation command selects one of the config's formations), so nothing is built while it
-    flies. None unless the method uses navigation, navigation is enabled and there are static obstacles.
-    Cost: one fast-marching solve per distinct goal (about 1 s for a cup on a 250,000-cell grid)."""
-    if not (methods.METHODS[params.method].navigation and scenario.navigation.enabled and len(scenario.obstacles)):
-        return None
+def node_goals(scenario: Any, index: int, takeoff_ned_m: np.ndarray) -> np.ndarray:
+    """Every goal one node can fly to (G,3), local NED m: its slot ``index`` in every formation of the config
+    (a formation command selects one of them) and its take-off point."""
     goals = [np.asarray(takeoff_ned_m, dtype=float).reshape(3)]
     goals += [np.asarray(slots, dtype=float)[index] for slots in scenario.formations.values()]
-    goals = np.unique(np.round(np.array(goals), 9), axis=0)
+    return np.array(goals)
+
+
+def goals_navigation(params: ApfParams, scenario: Any, goals_ned_m: np.ndarray) -> GoalNavigation | None:
+    """The geodesic field of these goals (G,3), built now, on the grid every node of the config uses (the
+    box of the config's starts and formation slots, the obstacles and the goals), so a goal's field is the
+    same whichever set it was built in. None unless the method uses navigation, navigation is enabled and
+    there are static obstacles. Cost: one fast-marching solve per distinct goal (0.1-0.15 s on the
+    250,000-cell grid of hundred_uavs.yaml, about 1 s for a cup's finer grid) and the grid's clearances once."""
+    if not (methods.METHODS[params.method].navigation and scenario.navigation.enabled and len(scenario.obstacles)):
+        return None
+    goals = np.unique(np.round(np.asarray(goals_ned_m, dtype=float).reshape(-1, 3), 9), axis=0)
     points = np.vstack([scenario.starts_ned_m, *scenario.formations.values()])
     return GoalNavigation(NavigationField(scenario.obstacles, goals, points, scenario.navigation, scenario.geofence))
+
+
+def node_navigation(params: ApfParams, scenario: Any, index: int, takeoff_ned_m: np.ndarray) -> GoalNavigation | None:
+    """The geodesic field of one node's own goals (``node_goals``), built once at start-up, before the node
+    arms: every goal a node flies to comes from its config, so nothing is built while it flies. A process
+    that runs many nodes builds one field of all their goals instead (``goals_navigation``): the same
+    values per goal, each goal solved once, and one vectorised lookup per tick for all of them."""
+    return goals_navigation(params, scenario, node_goals(scenario, index, takeoff_ned_m))
 
 
 def tick_setup(params: ApfParams, scenario: Any, cfg: Any, limits: Any = None,

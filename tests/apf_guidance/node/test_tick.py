@@ -127,3 +127,39 @@ def test_tick_setup_widens_the_margins_for_velocity_targets_only():
     assert vel.safety.threat_margin_m == sc.safety.threat_margin_m + 0.4
     assert vel.safety.hard_margin_m == sc.safety.hard_margin_m + 0.4    # the hard distances move too
     assert acc.safety == sc.safety
+
+
+def test_one_field_for_many_nodes_is_each_nodes_own_field():
+    """The many-node process builds one geodesic field of all its nodes' goals (``goals_navigation``): every goal's
+    distance and gradient are bit for bit those of the node's own field (same grid), so its nodes fly the same
+    attraction as one node per process, and a batch over the shared field is one vectorised lookup."""
+    from pathlib import Path
+
+    import pytest
+
+    pytest.importorskip("skfmm")
+    from apf_guidance.navigation import RowNavigation
+    from apf_guidance.node.mission import takeoff_slots
+    from apf_guidance.node.tick import goals_navigation, node_goals, node_navigation
+    from apf_guidance.scenario import load_scenario
+
+    sc = load_scenario(Path(__file__).resolve().parents[2] / "e2e" / "configs" / "cup_e2e.yaml")
+    for alt in (None, 3.0):                   # --takeoff-alt moves the take-off goals off the config's starts
+        takeoff = takeoff_slots(sc, alt)
+        rows = range(sc.n)
+        shared = goals_navigation(sc.params, sc, np.vstack([node_goals(sc, i, takeoff[i]) for i in rows]))
+        own = [node_navigation(sc.params, sc, i, takeoff[i]) for i in rows]
+        for nav in own:
+            assert np.array_equal(nav.field.lo, shared.field.lo) and nav.field.shape == shared.field.shape
+            for g, goal in enumerate(nav.goals):
+                s = shared.index_of(goal[None])[0]
+                assert s >= 0
+                np.testing.assert_array_equal(nav.field.distance[g], shared.field.distance[s])
+                np.testing.assert_array_equal(nav.field.grad[g], shared.field.grad[s])
+        goals = np.array([sc.formations["goal"][i] for i in rows])
+        pos = np.asarray(sc.starts_ned_m) + [[5.0, 0.3, 0.0]]         # inside the cup
+        f_own, w_own = RowNavigation(own, goals).attraction(pos, np.arange(sc.n), 1.5)
+        f_sh, w_sh = RowNavigation([shared] * sc.n, goals).attraction(pos, np.arange(sc.n), 1.5)
+        np.testing.assert_array_equal(f_own, f_sh)
+        np.testing.assert_array_equal(w_own, w_sh)
+        assert sc.n >= 2 and (w_sh > 0).all()     # in the cup: the geodesic part is in use
