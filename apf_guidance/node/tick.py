@@ -193,9 +193,10 @@ def node_goals(scenario: Any, index: int, takeoff_ned_m: np.ndarray) -> np.ndarr
 
 
 def goals_navigation(params: ApfParams, scenario: Any, goals_ned_m: np.ndarray) -> GoalNavigation | None:
-    """The geodesic field of these goals (G,3), built now, on the grid every node of the config uses (the
-    box of the config's starts and formation slots, the obstacles and the goals), so a goal's field is the
-    same whichever set it was built in. None unless the method uses navigation, navigation is enabled and
+    """The geodesic field of these goals (G,3), built now, on the box of the config's starts and formation
+    slots, the obstacles and the goals. The goals of a node (``node_goals``) lie in that box but for the
+    take-off altitude, which all nodes of a process share, so a goal's field is the same in a node's own set
+    as in the union of its process's nodes (tested). None unless the method uses navigation, navigation is enabled and
     there are static obstacles. Cost: one fast-marching solve per distinct goal (0.1-0.15 s on the
     250,000-cell grid of hundred_uavs.yaml, about 1 s for a cup's finer grid) and the grid's clearances once."""
     if not (methods.METHODS[params.method].navigation and scenario.navigation.enabled and len(scenario.obstacles)):
