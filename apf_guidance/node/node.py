@@ -42,7 +42,15 @@ from .mission import Mission
 from .node_log import NodeLog
 from .protocol import MAV_CMD_USER_1, formation_crc
 from .stats import TickStats
-from .tick import NeighbourView, TickBatcher, TickResult, node_goals, node_navigation, tick_setup
+from .tick import (
+    NeighbourView,
+    TickBatcher,
+    TickResult,
+    node_goals,
+    node_navigation,
+    slots_inside_margin,
+    tick_setup,
+)
 from .vehicle import VehicleManager, decode_heartbeat
 from .world import OwnPicture, OwnState, SwarmFrame, SwarmRole, Traffic
 
@@ -114,6 +122,10 @@ class GuidanceNode:
                 raise ValueError(f"sysid {self.sysid}: the shared navigation field lacks some of its goals")
             self.navigation = shared_navigation
         self.setup = tick_setup(self.params, self.scenario, self.cfg, self.limits, self.navigation)
+        for text in slots_inside_margin(scenario, self.mission.index, self.setup.safety):
+            log.warning("sysid %d: %s", self.sysid, text)
+            self.events.append((0.0, "geometry", text))
+            self.log.event(0.0, "geometry", text)
         self._handlers: dict[type, Callable[[Any, float, Any], None]] = {
             pr.OwnPosition: self._on_own_position, pr.NeighbourPosition: self._on_neighbour,
             pr.ThreatReport: self._on_threat, pr.AutopilotHeartbeat: self._on_heartbeat,

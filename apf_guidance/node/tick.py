@@ -237,6 +237,26 @@ def tick_setup(params: ApfParams, scenario: Any, cfg: Any, limits: Any = None,
                      stale=stale_params(params, scenario, cfg, acc, safety))
 
 
+def slots_inside_margin(scenario: Any, index: int, safety: SafetyParams | None) -> list[str]:
+    """Why this node's slots (row ``index`` of each formation) cannot be reached: each slot closer to an
+    obstacle's surface than ``safety.obstacle_margin_m`` (the margin the layer keeps, with the tracking
+    margin already added for velocity targets) by more than the arrival tolerance. The vehicle stops at least
+    that much short of such a slot and never arrives; the node says so at start-up instead of leaving a
+    FAIL unexplained. Empty without the layer or obstacles."""
+    if safety is None or not len(scenario.obstacles):
+        return []
+    names = list(scenario.formations)
+    slots = np.array([np.asarray(scenario.formations[n], dtype=float)[index] for n in names])
+    rho = scenario.obstacles.clearance(slots)[0].min(axis=1)
+    m = safety.obstacle_margin_m
+    widened = " (or guidance.tracking_margin_m, added with velocity targets)" if m > scenario.safety.obstacle_margin_m else ""
+    return [f"formation {name}: its slot ({', '.join(f'{v:.2f}' for v in slot)}) NED m is {r:.2f} m from an "
+            f"obstacle's surface, inside the {m:.2f} m the safety layer keeps from it: the vehicle stops at least "
+            f"{m - r:.2f} m short (arrival tolerance {scenario.arrival_tolerance_m:g} m) and will not arrive; move "
+            f"the slot or lower safety.obstacle_margin_m{widened}"
+            for name, slot, r in zip(names, slots, rho, strict=True) if m - r > scenario.arrival_tolerance_m]
+
+
 def stale_params(params: ApfParams, scenario: Any, cfg: Any, acc_mps2: float,
                  safety: SafetyParams | None) -> FreshnessParams:
     """The hold test of this node: the config's top speed for the neighbours (a node only ever lowers its

@@ -163,3 +163,28 @@ def test_one_field_for_many_nodes_is_each_nodes_own_field():
         np.testing.assert_array_equal(f_own, f_sh)
         np.testing.assert_array_equal(w_own, w_sh)
         assert sc.n >= 2 and (w_sh > 0).all()     # in the cup: the geodesic part is in use
+
+
+def test_a_slot_inside_the_layers_obstacle_margin_is_named_at_start_up():
+    """A slot nearer an obstacle's surface than the margin the layer keeps (beyond the arrival tolerance)
+    cannot be reached: the node names the formation, the slot, both distances and the fix; a slot short of
+    it by less than the tolerance, or without the layer, is not reported."""
+    import dataclasses
+
+    from apf_guidance.node.tick import slots_inside_margin
+    from apf_guidance.scenario import parse_scenario
+
+    sc = parse_scenario({
+        "name": "near", "params": {"method": "safe"}, "run": {"duration_s": 10, "arrival_tolerance_m": 0.3},
+        "vehicles": [{"sysid": 1, "start_ned_m": [0, 0, -5]}, {"sysid": 2, "start_ned_m": [0, 4, -5]}],
+        "formations": {"goal": {"shape": "explicit", "slots_ned_m": [[10, 0, -5], [10, 4, -5]]}},
+        "schedule": [{"formation": "goal"}],
+        "obstacles": [{"kind": "sphere", "center_ned_m": [11.3, 0, -5], "radius_m": 1.0}]})   # slot 0: 0.3 m away
+    wide = dataclasses.replace(sc.safety, obstacle_margin_m=1.0)
+    (text,) = slots_inside_margin(sc, 0, wide)
+    assert "formation goal" in text and "(10.00, 0.00, -5.00)" in text and "0.30 m from" in text
+    assert "inside the 1.00 m" in text and "at least 0.70 m short" in text and "obstacle_margin_m" in text
+    assert "tracking_margin_m" in text                     # the margin is wider than the config's own
+    assert slots_inside_margin(sc, 1, wide) == []          # 4 m away
+    assert slots_inside_margin(sc, 0, dataclasses.replace(sc.safety, obstacle_margin_m=0.55)) == []  # 0.25 < 0.3
+    assert slots_inside_margin(sc, 0, None) == []
