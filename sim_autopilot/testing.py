@@ -42,10 +42,25 @@ def ports_free(base: int, n_ports: int) -> bool:
             s.close()
 
 
+def _ephemeral_low() -> int:
+    """The first port of the OS's ephemeral range (Linux: net.ipv4.ip_local_port_range; 32768 if unknown)."""
+    try:
+        with open("/proc/sys/net/ipv4/ip_local_port_range") as f:
+            return int(f.read().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768
+
+
 def free_base_port(n_ports: int = 12) -> int:
-    """A base port B with B..B+n_ports free on 127.0.0.1 (UDP), from a random probe."""
+    """A base port B with B..B+n_ports-1 free on 127.0.0.1 (UDP), from a random probe below the OS's
+    ephemeral ports: a socket bound to port 0 (the emulator's own, a node's, another test's) gets an
+    ephemeral port, so it can never take a port of the range between the probe and the bind. (A
+    1,101-port range in 20000-60000 did: one bench_hundred run in three failed "Address already in use".)
+    Anywhere in 20000-60000 only if the ephemeral range leaves no room below it."""
+    low = _ephemeral_low()
+    lo, hi = (10000, low - n_ports) if low - n_ports > 11000 else (20000, 60000 - n_ports)
     for _ in range(200):
-        base = random.randrange(20000, 60000 - n_ports)
+        base = random.randrange(lo, hi)
         if ports_free(base, n_ports):
             return base
     raise RuntimeError("no free port range")

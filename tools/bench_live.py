@@ -50,22 +50,11 @@ def cpu_s(pid: int) -> float:
 
 def base_port_below_ephemeral(n_ports: int) -> int:
     """A free range B..B+n_ports below the OS's ephemeral ports, where the emulator's own sockets (port 0:
-    ephemeral) cannot land in the nodes' range."""
-    import random
-
+    ephemeral) cannot land in the nodes' range (``sim_autopilot.testing.free_base_port``)."""
     sys.path.insert(0, str(REPO))
-    from sim_autopilot.testing import ports_free
+    from sim_autopilot.testing import free_base_port
 
-    low = 32768
-    try:
-        low = int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
-    except (OSError, ValueError, IndexError):
-        pass
-    for _ in range(200):
-        base = random.randrange(10000, max(10001, low - n_ports))
-        if ports_free(base, n_ports):
-            return base
-    raise RuntimeError("no free port range below the ephemeral ports")
+    return free_base_port(n_ports)
 
 
 # --------------------------------------------------------------------------------- the emulator child
