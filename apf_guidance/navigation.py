@@ -180,13 +180,23 @@ class GoalNavigation:
         self.field = field
         self.goals = field.goals
         self.match_m = match_m
+        # each goal by its coordinates rounded to 1e-9 m: a batch's rows hit it without a search over all
+        # goals (a many-node process's field holds 200 of them: the search was ~4 % of its CPU)
+        self._rows = {g.tobytes(): i for i, g in enumerate(np.round(self.goals, 9))}
 
     def index_of(self, goal_m: np.ndarray) -> np.ndarray:
-        """Row of each goal (N,3) in the field's goal set, -1 where it is not one of them."""
+        """Row of each goal (N,3) in the field's goal set (the nearest within ``match_m``), -1 where it is not
+        one of them."""
         goal = np.asarray(goal_m, dtype=float).reshape(-1, 3)
-        d2 = np.einsum("ngk,ngk->ng", goal[:, None, :] - self.goals[None], goal[:, None, :] - self.goals[None])
-        best = np.argmin(d2, axis=1)
-        return np.where(d2[np.arange(len(goal)), best] <= self.match_m ** 2, best, -1)
+        out = np.fromiter((self._rows.get(k.tobytes(), -1) for k in np.round(goal, 9)), dtype=np.intp,
+                          count=len(goal))
+        miss = np.flatnonzero(out < 0)
+        if len(miss):
+            g = goal[miss]
+            d2 = np.einsum("ngk,ngk->ng", g[:, None, :] - self.goals[None], g[:, None, :] - self.goals[None])
+            best = np.argmin(d2, axis=1)
+            out[miss] = np.where(d2[np.arange(len(g)), best] <= self.match_m ** 2, best, -1)
+        return out
 
 
 class RowNavigation:

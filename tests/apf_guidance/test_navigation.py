@@ -94,3 +94,24 @@ def test_goal_navigation_looks_goals_up_and_rows_without_one_fly_the_paper(cup_f
     assert w[0] == w0[0] > 0                                    # behind the cup: geodesic
     np.testing.assert_array_equal(f[1:], -2.0 * (pos[1:] - np.array([other, goal])))
     np.testing.assert_array_equal(w[1:], 0.0)
+
+
+def test_goal_lookup_by_rounded_coordinates_is_the_nearest_goal_within_the_match():
+    """``GoalNavigation.index_of`` finds a batch's goals by their rounded coordinates and searches only the
+    rest: the same rows as the nearest goal within ``match_m`` for exact goals, goals off by 1e-9 m (a hit
+    after the search), 1 mm (none) and -0.0 for 0.0."""
+    from types import SimpleNamespace
+
+    from apf_guidance.navigation import GoalNavigation
+
+    rng = np.random.default_rng(3)
+    goals = np.vstack([np.round(rng.uniform(-50, 50, (200, 3)), 3), [0.0, 0.0, 0.0]])
+    nav = GoalNavigation(SimpleNamespace(goals=goals))
+    q = goals[rng.integers(0, len(goals), 60)]
+    q = np.vstack([q, q[:20] + 1e-9, q[:20] + 1e-3, [[-0.0, 0.0, -0.0]]])
+    d2 = ((q[:, None, :] - goals[None]) ** 2).sum(axis=2)
+    best = d2.argmin(axis=1)
+    expect = np.where(d2[np.arange(len(q)), best] <= nav.match_m ** 2, best, -1)
+    got = nav.index_of(q)
+    np.testing.assert_array_equal(got, expect)
+    assert (got[:80] >= 0).all() and (got[80:100] == -1).all() and got[-1] == len(goals) - 1
