@@ -55,7 +55,8 @@ def free_base_port(n_ports: int = 12) -> int:
     """A base port B with B..B+n_ports-1 free on 127.0.0.1 (UDP), from a random probe below the OS's
     ephemeral ports: a socket bound to port 0 (the emulator's own, a node's, another test's) gets an
     ephemeral port, so it can never take a port of the range between the probe and the bind. (A
-    1,101-port range in 20000-60000 did: one bench_hundred run in three failed "Address already in use".)
+    1,101-port range drawn from 20000-60000 did: one of three bench_hundred runs in a row failed "Address
+    already in use".)
     Anywhere in 20000-60000 only if the ephemeral range leaves no room below it."""
     low = _ephemeral_low()
     lo, hi = (10000, low - n_ports) if low - n_ports > 11000 else (20000, 60000 - n_ports)

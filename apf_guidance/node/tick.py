@@ -196,9 +196,10 @@ def goals_navigation(params: ApfParams, scenario: Any, goals_ned_m: np.ndarray) 
     """The geodesic field of these goals (G,3), built now, on the box of the config's starts and formation
     slots, the obstacles and the goals. The goals of a node (``node_goals``) lie in that box but for the
     take-off altitude, which all nodes of a process share, so a goal's field is the same in a node's own set
-    as in the union of its process's nodes (tested). None unless the method uses navigation, navigation is enabled and
-    there are static obstacles. Cost: one fast-marching solve per distinct goal (0.1-0.15 s on the
-    250,000-cell grid of hundred_uavs.yaml, about 1 s for a cup's finer grid) and the grid's clearances once."""
+    as in the union of its process's nodes (tested). None unless the method uses navigation, navigation is
+    enabled and there are static obstacles. Cost: one fast-marching solve per distinct goal (0.1-0.15 s on
+    the 250,000-cell grid of hundred_uavs.yaml, about 1 s for a cup's finer grid) and the grid's clearances
+    once."""
     if not (methods.METHODS[params.method].navigation and scenario.navigation.enabled and len(scenario.obstacles)):
         return None
     goals = np.unique(np.round(np.asarray(goals_ned_m, dtype=float).reshape(-1, 3), 9), axis=0)
@@ -249,7 +250,8 @@ def slots_inside_margin(scenario: Any, index: int, safety: SafetyParams | None) 
     slots = np.array([np.asarray(scenario.formations[n], dtype=float)[index] for n in names])
     rho = scenario.obstacles.clearance(slots)[0].min(axis=1)
     m = safety.obstacle_margin_m
-    widened = " (or guidance.tracking_margin_m, added with velocity targets)" if m > scenario.safety.obstacle_margin_m else ""
+    widened = (" (or guidance.tracking_margin_m, added with velocity targets)"
+               if m > scenario.safety.obstacle_margin_m else "")
     return [f"formation {name}: its slot ({', '.join(f'{v:.2f}' for v in slot)}) NED m is {r:.2f} m from an "
             f"obstacle's surface, inside the {m:.2f} m the safety layer keeps from it: the vehicle stops at least "
             f"{m - r:.2f} m short (arrival tolerance {scenario.arrival_tolerance_m:g} m) and will not arrive; move "
