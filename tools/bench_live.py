@@ -48,15 +48,6 @@ def cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / CLK
 
 
-def base_port_below_ephemeral(n_ports: int) -> int:
-    """A free range B..B+n_ports below the OS's ephemeral ports, where the emulator's own sockets (port 0:
-    ephemeral) cannot land in the nodes' range (``sim_autopilot.testing.free_base_port``)."""
-    sys.path.insert(0, str(REPO))
-    from sim_autopilot.testing import free_base_port
-
-    return free_base_port(n_ports)
-
-
 # --------------------------------------------------------------------------------- the emulator child
 def emulator_child(args: argparse.Namespace) -> int:
     """The emulator in its own process; SIGUSR1 writes a snapshot (setpoint-age histogram, lag) to
@@ -243,7 +234,11 @@ async def bench(args: argparse.Namespace) -> None:
     sent_us, skipped_us = debug_vector_cost()
     print(f"node: {sent_us:.1f} us CPU per DEBUG_VECT send (3 messages), {skipped_us:.2f} us per rate-limited call; "
           f"100 vehicles at 5 Hz: {100 * 5 * sent_us / 1e4:.2f} % of one core", flush=True)
-    base = args.base_port or base_port_below_ephemeral(102)
+    # a range below the ephemeral ports: the emulator's own sockets (port 0) cannot land in the nodes' range
+    sys.path.insert(0, str(REPO))
+    from sim_autopilot.testing import free_base_port
+
+    base = args.base_port or free_base_port(102)
     gcs_port = base            # the emulator's default: the nodes listen on base + sysid
     snap_path = out / "emulator_snapshot.json"
     logs = {k: open(out / f"{k}.log", "ab") for k in ("emulator", "nodes", "live")}  # noqa: SIM115

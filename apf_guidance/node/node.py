@@ -124,8 +124,7 @@ class GuidanceNode:
         self.setup = tick_setup(self.params, self.scenario, self.cfg, self.limits, self.navigation)
         for text in slots_inside_margin(scenario, self.mission.index, self.setup.safety):
             log.warning("sysid %d: %s", self.sysid, text)
-            self.events.append((0.0, "geometry", text))
-            self.log.event(0.0, "geometry", text)
+            self.report("geometry", text)
         self._handlers: dict[type, Callable[[Any, float, Any], None]] = {
             pr.OwnPosition: self._on_own_position, pr.NeighbourPosition: self._on_neighbour,
             pr.ThreatReport: self._on_threat, pr.AutopilotHeartbeat: self._on_heartbeat,
