@@ -7,7 +7,7 @@
     ratio and the max abs difference of the accelerations (raw and limited);
 (d) the field beside field + safety layer (``method.command("safe")``: what ``method: safe`` costs per step)
     on the same inputs with velocities ~N(0, 0.5) m/s and the geofence of hundred_uavs.yaml, interleaved in
-    one loop, CPU time (time.process_time); N = 1 is one node with the other 99 UAVs as its neighbours,
+    one loop (in a new random order each repeat), CPU time (time.process_time); N = 1 is one node with the other 99 UAVs as its neighbours,
     "100 (+100)" the 100 UAVs as rows against a track list of all 100 (the many-node process's batch).
     ``--ref REV`` times another git revision's field + safety (its package exported to a temporary
     directory under another name) in the same loop: before/after medians and their ratio.
@@ -107,11 +107,14 @@ def safety_line(n: int, sc, repeats: int, ref_command=None, tracks: bool = False
     for step in steps:
         step()                                                   # warm-up (caches, first-call costs)
     times: list[list[float]] = [[] for _ in steps]
-    for _ in range(repeats):
-        for step, t in zip(steps, times, strict=True):
+    # A new order every repeat: in a fixed order the call after the other tree's (whose caches it finds
+    # cold) was measured up to 13 % slower in an A/A run of one tree against itself, a bias in the ratio.
+    order = np.random.default_rng(n).permuted(np.tile(np.arange(len(steps)), (repeats, 1)), axis=1)
+    for row in order:
+        for k in row:
             t0 = time.process_time()
-            step()
-            t.append(time.process_time() - t0)
+            steps[k]()
+            times[k].append(time.process_time() - t0)
     med = [statistics.median(t) * 1e3 for t in times]
     p99 = [float(np.percentile(t, 99)) * 1e3 for t in times]
     label = "1 (+99)" if n == 1 else f"{n} (+{n})" if tracks else str(n)
