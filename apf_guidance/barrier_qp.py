@@ -25,6 +25,7 @@ import numpy as np
 
 from .params import ApfParams
 from .safety_params import SafetyParams
+from .vector_norm import norm as row_norm
 
 _FALLBACK_BISECTIONS = 10
 _TRIPLE_ROWS = 6       # 3-plane vertices among the 6 most binding rows (and the velocity row)
@@ -56,7 +57,7 @@ def solve_qp(a_nom: np.ndarray, g: np.ndarray, b: np.ndarray, a_max: float,
     one, two, three = _active_sets(k_rows, k_rows if triple_rows is None else triple_rows)
     cands = [a_nom[:, None, :]]
     # sphere only
-    nn = np.linalg.norm(a_nom, axis=1, keepdims=True)
+    nn = row_norm(a_nom)[:, None]
     cands.append((a_nom * (a_max / np.maximum(nn, 1e-300)))[:, None, :])
     # one plane
     g1 = g[:, one[:, 0]]                                           # (M,K,3)
@@ -94,7 +95,7 @@ def solve_qp(a_nom: np.ndarray, g: np.ndarray, b: np.ndarray, a_max: float,
         bc = np.stack([b[:, three[:, 0]], b[:, three[:, 1]], b[:, three[:, 2]]], axis=-1)
         bxc, cxa, axb = np.cross(g_b, g_c), np.cross(g_c, g_a), np.cross(g_a, g_b)
         det3 = np.einsum("mkc,mkc->mk", g_a, bxc)
-        scale = (np.linalg.norm(g_a, axis=2) * np.linalg.norm(g_b, axis=2) * np.linalg.norm(g_c, axis=2))
+        scale = row_norm(g_a) * row_norm(g_b) * row_norm(g_c)
         ok3 = np.abs(det3) > 1e-9 * np.maximum(scale, 1e-300)
         inv3 = 1.0 / np.where(ok3, det3, 1.0)
         v3 = (bc[..., 0:1] * bxc + bc[..., 1:2] * cxa + bc[..., 2:3] * axb) * inv3[..., None]
@@ -118,7 +119,7 @@ def _on_sphere(q: np.ndarray, c: np.ndarray, ok: np.ndarray, a_max: float) -> np
     minimum-norm point), radius sqrt(a_max^2 - |c|^2), in the direction q - c."""
     r2 = a_max * a_max - np.einsum("...c,...c->...", c, c)
     d = q - c
-    dn = np.linalg.norm(d, axis=-1)
+    dn = row_norm(d)
     good = ok & (r2 >= 0.0) & (dn > 1e-12)
     with np.errstate(invalid="ignore", divide="ignore"):
         p = c + (np.sqrt(np.maximum(r2, 0.0)) / np.where(good, dn, 1.0))[..., None] * d
@@ -148,7 +149,7 @@ def solve_rows(solve, owner, g, b, weight, slack, shaped, vel, sp: SafetyParams,
     bp[row_of[keep], rank[keep]] = bs[keep]
     # the velocity half-space v_hat . a <= (v_max - |v|)/T (the exact ball is applied afterwards)
     v = vel[solve]
-    v_norm = np.linalg.norm(v, axis=1)
+    v_norm = row_norm(v)
     v_hat = np.where(v_norm[:, None] > 0.0, v / np.where(v_norm > 0.0, v_norm, 1.0)[:, None], 0.0)
     gp[:, k] = v_hat
     bp[:, k] = np.where(v_norm > 0, (params.v_max_mps - v_norm) / params.dt_s, 1.0)
@@ -180,7 +181,7 @@ def solve_rows(solve, owner, g, b, weight, slack, shaped, vel, sp: SafetyParams,
         # met by a = 0): the acceleration that brakes away from the worst barrier as hard as the others allow.
         bad = np.flatnonzero(~feasible)
         gb, bb, nb = gp[bad], bp[bad], a_nom[bad]
-        gn = np.linalg.norm(gb, axis=2)
+        gn = row_norm(gb)
         lo = np.zeros(len(bad))
         hi = np.max(np.where(gn > 0, -bb / np.maximum(gn, 1e-12), 0.0), axis=1) + 1e-6
         best = np.zeros((len(bad), 3))

@@ -19,6 +19,7 @@ from .limits import limit_acceleration
 from .neighbours import cross_pairs_within, pairs_within
 from .obstacles import ObstacleSet, Spheres, sphere_clearance, sphere_rows_near
 from .params import ApfParams
+from .vector_norm import norm as row_norm
 
 # ---------------------------------------------------------------------------------------------- factors
 
@@ -96,7 +97,7 @@ def _pair_forces(pos_a_m: np.ndarray, pos_b_m: np.ndarray, ia: np.ndarray, jb: n
     if len(ia) == 0:
         return out
     diff = pos_a_m[ia] - pos_b_m[jb]
-    d = np.linalg.norm(diff, axis=1)
+    d = row_norm(diff)
     d_safe = np.maximum(d, params.min_clearance_m)
     # -K_u (1 - rho0^2/d^2) (Xi - Xj)/d; coincident vehicles (d == 0) have no direction: zero force.
     mag = np.where(d > 0.0, -params.k_u * (1.0 - params.rho0_m**2 / (d_safe * d_safe)) / np.maximum(d, 1e-300), 0.0)

@@ -10,10 +10,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from .vector_norm import norm as row_norm
+
 
 def clip_norm(vec: np.ndarray, max_norm: float) -> np.ndarray:
     """Scale each row of ``vec`` (N,3) down to at most ``max_norm``; direction kept."""
-    norm = np.linalg.norm(vec, axis=-1, keepdims=True)
+    norm = row_norm(vec)[..., None]
     scale = np.minimum(1.0, max_norm / np.maximum(norm, 1e-300))
     return vec * scale
 

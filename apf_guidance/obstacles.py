@@ -16,6 +16,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.distance import cdist
 
+from .vector_norm import norm as row_norm
+
 
 def _zeros(*shape: int) -> np.ndarray:
     return np.zeros(shape, dtype=float)
@@ -66,7 +68,7 @@ class Cylinders:
 def sphere_clearance(pos_m: np.ndarray, spheres: Spheres) -> tuple[np.ndarray, np.ndarray]:
     """Clearance (N,M) from each point to each sphere's surface, and the outward normal (N,M,3)."""
     diff = pos_m[:, None, :] - spheres.centres_m[None, :, :]
-    dist = np.linalg.norm(diff, axis=2)
+    dist = row_norm(diff)
     with np.errstate(invalid="ignore", divide="ignore"):
         normal = np.where(dist[..., None] > 0.0, diff / dist[..., None], 0.0)
     return dist - spheres.radii_m[None, :], normal
@@ -109,7 +111,7 @@ def cylinder_clearance(pos_m: np.ndarray, cylinders: Cylinders) -> tuple[np.ndar
     normal pointing out through that face (the core floors the clearance there anyway).
     """
     horiz = pos_m[:, None, :2] - cylinders.axes_ne_m[None, :, :]
-    r_h = np.linalg.norm(horiz, axis=2)
+    r_h = row_norm(horiz)
     with np.errstate(invalid="ignore", divide="ignore"):
         radial = np.where(r_h[..., None] > 0.0, horiz / r_h[..., None], 0.0)
     radius = cylinders.radii_m[None, :]

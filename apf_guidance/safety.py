@@ -34,6 +34,7 @@ from .obstacles import ObstacleSet, Spheres
 from .params import ApfParams
 from .safety_params import SafetyOutput, SafetyParams
 from .threat_tubes import threat_rows
+from .vector_norm import norm as row_norm
 
 __all__ = ["SafetyOutput", "SafetyParams", "Z_DOWN", "barrier_row", "right_of", "safe_accelerations",
            "sanitize_tracks", "solve_qp", "unit_rows"]
@@ -202,7 +203,7 @@ def safe_accelerations(pos_m: np.ndarray, vel_mps: np.ndarray, nominal_mps2: np.
     if strip is not None:
         ahead = np.einsum("ij,ij->i", shaped, strip)
         shaped = shaped - np.maximum(ahead, 0.0)[:, None] * strip
-    nrm = np.linalg.norm(shaped, axis=1, keepdims=True)
+    nrm = row_norm(shaped)[:, None]
     shaped = shaped * np.minimum(1.0, a_max / np.maximum(nrm, 1e-300))
 
     # barriers

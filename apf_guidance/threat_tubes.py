@@ -19,6 +19,7 @@ import numpy as np
 
 from .barriers import HARD_SURFACE_M, Rows, box_gap2, right_of
 from .safety_params import SafetyParams
+from .vector_norm import norm as row_norm
 
 
 def threat_rows(rows: Rows, pos, vel, thr_pos, thr_vel, thr_rad, sp: SafetyParams, a_brake: float,
@@ -29,7 +30,7 @@ def threat_rows(rows: Rows, pos, vel, thr_pos, thr_vel, thr_rad, sp: SafetyParam
     n_veh = len(pos)
     if not len(thr_pos) or not n_veh:
         return None
-    speed_t = np.linalg.norm(thr_vel, axis=1)
+    speed_t = row_norm(thr_vel)
     reach = (sp.threat_margin_m + (speed_t + v_max) ** 2 / (2.0 * a_brake) + sp.extra_range_m
              + thr_rad)                                              # (M,)
     along_max = speed_t * sp.threat_horizon_s + reach
@@ -39,12 +40,12 @@ def threat_rows(rows: Rows, pos, vel, thr_pos, thr_vel, thr_rad, sp: SafetyParam
     if not (box_gap2(pos.min(axis=0), pos.max(axis=0), thr_pos) <= far * far).any():
         return None
     dp_all = pos[:, None, :] - thr_pos[None, :, :]                   # (N,M,3)
-    dist = np.linalg.norm(dp_all, axis=2)
+    dist = row_norm(dp_all)
     moving = speed_t > sp.threat_min_speed_mps
     u_t = np.where(moving[:, None], thr_vel / np.maximum(speed_t, 1e-12)[:, None], 0.0)
     s_all = np.einsum("nmk,mk->nm", dp_all, u_t)
     lat_all = dp_all - s_all[..., None] * u_t[None]
-    lat_d = np.linalg.norm(lat_all, axis=2)
+    lat_d = row_norm(lat_all)
     in_tube = moving[None, :] & (s_all > 0.0) & (s_all <= along_max[None, :])
     near = np.where(in_tube, lat_d - thr_rad[None, :] <= reach[None, :], dist - thr_rad[None, :] <= reach[None, :])
     i, m = np.nonzero(near)
