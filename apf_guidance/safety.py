@@ -23,7 +23,7 @@ no clocks, no globals.
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.distance import pdist
+from scipy.spatial.distance import cdist, pdist
 
 from .barrier_qp import solve_qp, solve_rows
 from .barriers import Z_DOWN, Rows, barrier_row, geofence_rows, obstacle_rows, pair_rows, right_of, unit_rows
@@ -76,6 +76,14 @@ def sanitize_tracks(pos_m: np.ndarray, vel_mps: np.ndarray | None, absurd_speed_
 
 
 # ---------------------------------------------------------------------------------------------- the layer
+
+
+def _veer_reach(w2: np.ndarray, base_reach: float, sp: SafetyParams) -> np.ndarray:
+    """Distance within which a pair with squared relative speed ``w2`` can get a term: ``base_reach`` (pair
+    barrier, local veer, jam) or a collision course within the veer horizon. The predictive veer needs the
+    closest approach t* in (0, T) and a miss < 2 D; since d <= miss + t* |w|, that implies d < |w| T + 2 D.
+    Padded by a relative 1e-9 so that rounding never drops a pair the veer would use."""
+    return np.maximum(base_reach, (np.sqrt(w2) * sp.veer_horizon_s + 2.0 * sp.pair_distance_m) * (1.0 + 1e-9))
 
 
 def _fence_bounds(geofence) -> tuple[np.ndarray, np.ndarray] | None:
@@ -137,13 +145,13 @@ def safe_accelerations(pos_m: np.ndarray, vel_mps: np.ndarray, nominal_mps2: np.
         pos_o, vel_o = pos, vel
         if n_veh <= DENSE_MAX_N:
             # Only pairs that some term can use: a pair barrier or local veer (d < base_reach) or a collision
-            # course within the veer horizon (d < (|v_i| + |v_j|) T + 2 D). Exact: the others contribute 0.
+            # course within the veer horizon (d < |v_i - v_j| T + 2 D, see _veer_reach). Exact: the others
+            # contribute 0.
             iu, ju = _upper_triangle(n_veh) if n_veh >= 2 else (np.zeros(0, np.intp), np.zeros(0, np.intp))
             d2 = pdist(pos, "sqeuclidean") if n_veh >= 2 else np.zeros(0)
             reach = base_reach
-            if sp.veer_gain_mps2 > 0:
-                reach = np.maximum(base_reach, (speed.take(iu) + speed.take(ju)) * sp.veer_horizon_s
-                                   + 2.0 * sp.pair_distance_m)
+            if sp.veer_gain_mps2 > 0 and n_veh >= 2:
+                reach = _veer_reach(pdist(vel, "sqeuclidean"), base_reach, sp)
             close = np.flatnonzero(d2 < reach * reach)
             ia, jb = iu.take(close), ju.take(close)
         else:
@@ -161,15 +169,13 @@ def safe_accelerations(pos_m: np.ndarray, vel_mps: np.ndarray, nominal_mps2: np.
             others_ids = others_ids[keep]
         if len(pos_o):
             # Dense (N,K) distances; as for the cluster, only pairs that some term can use (d < base_reach, or
-            # a collision course within the veer horizon: d < (|v_i| + |v_j|) T + 2 D; exact: the others
+            # a collision course within the veer horizon: d < |v_i - v_j| T + 2 D; exact: the others
             # contribute 0), which for a large batch is far fewer than within the fastest pair's reach.
             diff = pos_o[None, :, :] - pos[:, None, :]
             d2 = np.einsum("ijk,ijk->ij", diff, diff)
             reach = base_reach
             if sp.veer_gain_mps2 > 0:
-                speed_o = np.sqrt(np.einsum("ij,ij->i", vel_o, vel_o))
-                reach = np.maximum(base_reach, (speed[:, None] + speed_o[None, :]) * sp.veer_horizon_s
-                                   + 2.0 * sp.pair_distance_m)
+                reach = _veer_reach(cdist(vel, vel_o, "sqeuclidean"), base_reach, sp)
             close = d2 < reach * reach
             if self_ids is not None:       # a vehicle is never its own neighbour (its own track in the list)
                 close &= self_ids[:, None] != others_ids[None, :]

@@ -200,3 +200,33 @@ def test_hard_margin_moves_the_hard_distance_inside_the_margin():
     assert loose.accel_mps2[0, 0] < 0.0                          # drifts back towards the path
     assert hard.accel_mps2[0, 0] >= SP.braking_fraction * P.a_max_mps2 - 1e-9   # pushed out, away from it
     _check_rows(hard)
+
+
+@pytest.mark.parametrize("node", [False, True])
+def test_pair_filter_by_relative_speed_drops_only_pairs_without_terms(monkeypatch, node):
+    """The layer keeps a pair only within base reach or |v_i - v_j| T + 2 D (``safety._veer_reach``). Keeping
+    every pair instead gives the same outputs bit for bit: the dropped pairs had no term. Scenes with fast
+    convoys (equal velocities, far apart: dropped) and glancing pairs at the edge of the veer's reach (kept)."""
+    import apf_guidance.safety as safety_mod
+
+    rng = np.random.default_rng(11)
+    p, sp = ApfParams(), SafetyParams()
+    for _ in range(20):
+        n = 40
+        pos = rng.uniform(-25.0, 25.0, (n, 3)) * [1, 1, 0.2] + [0, 0, -10]
+        vel = rng.normal(0, rng.uniform(0.2, 2.0), (n, 3))
+        vel[:10] = vel[0]                                   # a convoy: relative speed 0
+        # a glancing pair near the veer's reach: closest approach just inside T = 4 s, miss just inside 2 D
+        along, miss = 2.0 * rng.uniform(3.8, 3.99), rng.uniform(1.5, 1.95)
+        pos[10], pos[11] = [0, 0, -10], [along, miss, -10]
+        vel[10], vel[11] = [1.0, 0, 0], [-1.0, 0, 0]
+        nominal = rng.normal(0, 3.0, (n, 3))
+        kw = {}
+        if node:
+            kw = {"others_m": pos, "others_vel_mps": vel, "self_ids": np.arange(n), "others_ids": np.arange(n)}
+        got = safe_accelerations(pos, vel, nominal, p, sp, **kw)
+        with monkeypatch.context() as m:
+            m.setattr(safety_mod, "_veer_reach", lambda w2, base, sp: np.full(np.shape(w2), np.inf))
+            every_pair = safe_accelerations(pos, vel, nominal, p, sp, **kw)
+        for k in ("accel_mps2", "nominal_mps2", "active", "min_barrier_mps", "barrier_owner", "barrier_b"):
+            np.testing.assert_array_equal(getattr(got, k), getattr(every_pair, k), err_msg=k)
