@@ -129,6 +129,13 @@ class Gcs:
                 return
         raise AssertionError(f"timed out waiting for {what}; positions {self.pos}, modes {self.mode}")
 
+    def wait_sim(self, duration_s: float, timeout_s: float, what: str) -> None:
+        """Wait until the vehicles' own clock (GLOBAL_POSITION_INT time_boot_ms) has run ``duration_s``: on a
+        busy machine the emulator falls behind the wall clock, and a wall-clock wait sees less flight."""
+        self.poll(0.0)
+        t0 = self.t_s
+        self.wait(lambda: self.t_s >= t0 + duration_s, timeout_s, f"{duration_s} s of vehicle time ({what})")
+
     def command(self, sysid: int, cmd: int, *params: float) -> None:
         p = list(params) + [0.0] * (7 - len(params))
         msg = self.mav.command_long_encode(sysid, 1, cmd, 0, *p)

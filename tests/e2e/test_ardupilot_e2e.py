@@ -66,15 +66,16 @@ def test_killed_node_leaves_the_vehicle_stopping_within_the_stated_bound(tmp_pat
     stated = re.search(r"stops within ([0-9.]+) m", procs.log("node1"))
     at_kill = g.pos[1].copy()
     procs.stop("node1", signal.SIGKILL)
-    travel, t_end = 0.0, time.monotonic() + 12.0        # 24 s of autopilot time: timeout, brake, hold
-    while time.monotonic() < t_end:
+    g.poll(0.0)
+    travel, t_end, t_wall = 0.0, g.t_s + 24.0, time.monotonic() + 120.0   # 24 s of autopilot time: timeout, brake, hold
+    while g.t_s < t_end and time.monotonic() < t_wall:
         g.poll(0.1)
         travel = max(travel, float(np.linalg.norm(g.pos[1][:2] - at_kill[:2])))
     if stated is None:
         pytest.fail(f"the node stated no stopping bound; the vehicle travelled {travel:.1f} m after the kill")
     bound = float(stated.group(1))
     still = g.pos[1].copy()
-    g.poll(1.0)
+    g.wait_sim(2.0, 30, "holding after the kill")
     assert np.linalg.norm(g.pos[1] - still) < 0.2, "still moving 24 s after the node died"
     assert travel <= bound, f"travelled {travel:.1f} m after the kill; the node stated {bound:.1f} m"
     assert "GUID_TIMEOUT" in procs.log("emulator")

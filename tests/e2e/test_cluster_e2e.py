@@ -141,9 +141,9 @@ def test_pilot_takeover_is_not_fought_and_control_resumes(tmp_path, procs, gcs_f
     g.wait(lambda: 2 in g.pos and g.pos[2][0] > 3.0, 40, "vehicle 2 under way")
     g.command(2, 176, 1, 4, 3)                     # the pilot selects AUTO.LOITER (Hold)
     g.wait(lambda: (g.mode.get(2, 0) >> 16) & 0xFF == 4, 5, "vehicle 2 in Hold")
-    g.poll(3.0 / SPEEDUP)
+    g.wait_sim(3.0, 30, "braking into the Hold")
     held = g.pos[2].copy()
-    g.poll(1.0)
+    g.wait_sim(SPEEDUP, 30, "holding")
     assert np.linalg.norm(g.pos[2] - held) < 0.3, "vehicle 2 kept moving under the pilot's Hold"
     assert (g.mode[2] >> 16) & 0xFF == 4, "the node switched the mode back"
     log = procs.log("nodes")
@@ -245,9 +245,9 @@ def test_guidance_killed_mid_flight_fails_safe_then_cluster_completes(tmp_path, 
     g.wait(lambda: 2 in g.pos and g.pos[2][0] > 3.0, 40, "vehicle 2 under way")
     procs.stop("node2", signal.SIGKILL)             # the guidance process dies
     g.wait(lambda: (g.mode.get(2, 0) >> 16) & 0xFF != 6, 5, "the autopilot's offboard-loss failsafe")
-    g.poll(1.0)
+    g.wait_sim(1.0, 30, "braking after the failsafe")
     held = g.pos[2].copy()
-    g.poll(1.0)
+    g.wait_sim(1.0, 30, "holding")
     assert np.linalg.norm(g.pos[2] - held) < 0.3, "vehicle 2 did not hold after losing its guidance"
     procs.start("node2b", ["-m", "apf_guidance.node.cli", "--sysid", "2", "--base-port", str(base), "--config",
                            str(cfg), "--arm", "-v", "--log", str(tmp_path / "node_2_restarted.mcap")])
