@@ -100,6 +100,12 @@ class Run:
         return rc
 
 
+def _prefix(test: str) -> str:
+    """Namespace prefix of one test in this process: another suite running the same test at the same time
+    (a second checkout, another xdist worker) gets other namespaces and does not see these."""
+    return f"{test}{os.getpid() & 0xFFFF:04x}-"
+
+
 def _finished(run: Run, prefix: str | None) -> tuple[int, str]:
     """Exit status and output, after checking that no process and no namespace is left behind."""
     rc = run.finish()
@@ -147,8 +153,9 @@ def test_formation_change_in_namespaces_with_loss_jitter_and_a_partition(tmp_pat
     loses 5 % and delays 50 +- 20 ms all along, and vehicle 2 is cut off the mesh for 5 s of vehicle time while the
     block flies: it hears nobody, nobody hears it; it and the neighbours within its reach brake and hold (the
     stale-neighbour rule) and fly on once it is heard. The formation change completes with 0 collisions."""
-    rc, text = _finished(Run(tmp_path / "run", "--network", "netns", "--netns-prefix", "net-b", "--mesh-loss", "0.05",
-                             "--mesh-delay-ms", "50", "--mesh-jitter-ms", "20", "--partition", "2@20+5"), "net-b")
+    prefix = _prefix("b")
+    rc, text = _finished(Run(tmp_path / "run", "--network", "netns", "--netns-prefix", prefix, "--mesh-loss", "0.05",
+                             "--mesh-delay-ms", "50", "--mesh-jitter-ms", "20", "--partition", "2@20+5"), prefix)
     if impairment == "userspace-radio":
         assert "impairment by: tools/mesh_radio.py (user space)" in text
         loss, d_min, d_med, _ = _radio_numbers(text)
@@ -170,10 +177,11 @@ def test_formation_change_in_namespaces_with_loss_jitter_and_a_partition(tmp_pat
 
 @needs_netns
 def test_sigint_in_namespaces_stops_everything_and_removes_every_namespace(tmp_path):
-    run = Run(tmp_path / "run", "--network", "netns", "--netns-prefix", "net-c", "--mesh-loss", "0.05")
+    prefix = _prefix("c")
+    run = Run(tmp_path / "run", "--network", "netns", "--netns-prefix", prefix, "--mesh-loss", "0.05")
     run.wait_line("guidance process(es) started")
-    assert sorted(vn.leftover_namespaces("net-c")) == sorted(vn.Layout("net-c", tuple(range(1, 7))).namespaces())
+    assert sorted(vn.leftover_namespaces(prefix)) == sorted(vn.Layout(prefix, tuple(range(1, 7))).namespaces())
     os.killpg(run.proc.pid, signal.SIGINT)
     rc = run.finish(120)
     assert rc == 130 and "result: interrupted (SIGINT)" in run.text(), run.text()[-3000:]
-    assert _children(run.out) == [] and vn.leftover_namespaces("net-c") == []
+    assert _children(run.out) == [] and vn.leftover_namespaces(prefix) == []
