@@ -252,7 +252,6 @@ class Traffic:
                  members: frozenset[int] = frozenset()) -> None:
         self.frame = frame
         self.members = frozenset(members)
-        self._member_ids = np.array(sorted(self.members), dtype=np.int64)
         self.neighbour_timeout_s = neighbour_timeout_s
         self.threat_timeout_s = threat_timeout_s
         self.threat_radii_m = dict(threat_radii_m or {})
@@ -311,7 +310,8 @@ class Traffic:
         return dropped
 
     def _stacked(self) -> tuple:
-        """(version, neighbour ids (K,), pos (K,3), vel (K,3), t (K,), the same for threats + radii)."""
+        """(version, neighbour ids (K,), pos (K,3), vel (K,3), t (K,), the same for threats + radii, and which
+        neighbours are of the formation (K,) bool)."""
         if self._stack is None or self._stack[0] != self._version:
             def stack(tracks: list[Track]) -> tuple:
                 k = len(tracks)
@@ -320,7 +320,9 @@ class Traffic:
                         np.array([tr.t_s for tr in tracks], float))
             nb, th = list(self.neighbours.values()), list(self.threats.values())
             ids = np.array([tr.key for tr in nb], dtype=np.int64)
-            self._stack = (self._version, ids, *stack(nb), *stack(th), np.array([tr.radius_m for tr in th], float))
+            member = np.array([tr.key in self.members for tr in nb], dtype=bool)    # np.isin: ~20 us a tick
+            self._stack = (self._version, ids, *stack(nb), *stack(th), np.array([tr.radius_m for tr in th], float),
+                           member)
         return self._stack
 
     @staticmethod
@@ -346,7 +348,7 @@ class Traffic:
             p = extrapolated(st[2][fresh], st[3][fresh], age[fresh] if extrapolate else np.zeros(int(fresh.sum())),
                              self.neighbour_timeout_s)
             ids, v = st[1][fresh], st[3][fresh]
-            stale = ~fresh & np.isin(st[1], self._member_ids)
+            stale = ~fresh & st[9]
             tfresh, c = self._at(now_s, st[5], st[6], st[7], self.threat_timeout_s, extrapolate)
             tv = st[6][tfresh]
             s_ids, s_pos, s_age = st[1][stale], st[2][stale], age[stale]
