@@ -14,6 +14,8 @@ links to the newest), prints the summary and the emulator's real-time verdict, w
 Exit status: 0 all arrived without collision; 1 a collision, a vehicle that did not arrive, a timeout or
 a child that died; 2 a bad command line or config; 3 not real time (the emulator fell behind: the run says
 nothing about the algorithm); 128 + the signal when interrupted (SIGINT 130, SIGTERM 143, SIGHUP 129).
+``--speedup auto`` flies at 1x, and again at 0.5x and 0.25x while a run is not real time (exit 3): every
+attempt keeps its folder and summary, and the exit status is the last attempt's.
 """
 
 from __future__ import annotations
@@ -40,6 +42,20 @@ from apf_guidance.version import VersionAction  # noqa: E402
 # numpy, pymavlink and the scenario loader (scipy) are imported after parsing: --help stays fast
 
 DEFAULT_BY_N = {9: "configs/formation_change.yaml", 100: "configs/hundred_uavs.yaml"}
+AUTO_PACES = (1.0, 0.5, 0.25)     # --speedup auto: the paces tried in turn while a run is not real time
+
+
+def _speedup(text: str) -> float | str:
+    """--speedup: a positive finite number, or 'auto'."""
+    if text == "auto":
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"give a positive number of simulated s per real s, or auto; got {text!r}")
+    return value
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -54,7 +70,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                     help="emulated autopilot: a flavour of sim_autopilot/flavours.py (px4, ardupilot)")
     ap.add_argument("--single-process", action="store_true",
                     help="all guidance nodes in one process (apf-guidance --sysid 1-N)")
-    ap.add_argument("--speedup", type=float, default=1.0, help="emulator speed-up (simulated s per real s)")
+    ap.add_argument("--speedup", type=_speedup, default=1.0,
+                    help="emulator speed-up (simulated s per real s), or auto: fly at "
+                         f"{', '.join(f'{p:g}' for p in AUTO_PACES)} in turn, each only if the one before was not "
+                         "real time (each attempt its own run folder; the last one's exit status)"),
     ap.add_argument("--base-port", type=int, default=14550,
                     help="UDP base: node of sysid S at P+S, vehicles at P+1000+S")
     ap.add_argument("--gcs-out", action="append", default=None, metavar="HOST:PORT",
@@ -598,11 +617,32 @@ def main(argv: list[str] | None = None) -> int:
             print(f"spawn_cluster.py: --signing-key: {err}", file=sys.stderr)
             return 2
         args.signing_key = args.signing_key.resolve()     # the children run in the repository folder
+    paces = AUTO_PACES if args.speedup == "auto" else (args.speedup,)
+    args.speedup = paces[0]
     netplan, why = plan_network(args, sc)
     if netplan is None and why:
         print(f"spawn_cluster.py: {why}", file=sys.stderr)
         return 2
     os.environ.setdefault("MAVLINK20", "1")
+    tried: list[str] = []
+    for k, pace in enumerate(paces):
+        args.speedup = pace
+        code = _attempt(args, sc, gcs_addrs, plan_network(args, sc)[0] if k else netplan)
+        if len(paces) == 1:
+            return code
+        tried.append(f"{pace:g}x " + ("not real time" if code == 3 else f"exit {code}"))
+        if code != 3 or k == len(paces) - 1:
+            print(f"spawn_cluster.py: --speedup auto: {'; '.join(tried)}"
+                  + (f"; the result above is the run at {pace:g}x" if code != 3 else "; not real time at any pace"),
+                  flush=True)
+            return code
+        print(f"\nspawn_cluster.py: --speedup auto: the run at {pace:g}x was not real time on this machine "
+              f"(its folder and summary above are kept); flying it again at {paces[k + 1]:g}x\n", flush=True)
+    raise AssertionError("unreachable: the last pace returns")
+
+
+def _attempt(args, sc, gcs_addrs, netplan) -> int:
+    """One run at ``args.speedup``: its run folder, the network if asked for, the flight, the summary."""
     out, note = new_run_folder(args.out, REPO / "runs", f"cluster-{sc.name}-{args.flavor}",
                                time.strftime("%Y%m%d-%H%M%S"))
     if note:
