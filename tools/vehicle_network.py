@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import re
 import shutil
 import subprocess
@@ -129,7 +130,7 @@ def netns_unavailable_reason(prefix: str = DEFAULT_PREFIX) -> str | None:
     """None if network namespaces can be made here, else why not (for a test's skip and a clean exit)."""
     if shutil.which("ip") is None:
         return "no `ip` command (iproute2) on this machine"
-    probe = f"{prefix}probe"
+    probe = f"{prefix}probe{os.getpid()}"      # per process: two test workers probe at the same moment
     r = _run(["ip", "netns", "add", probe])
     if r.returncode != 0:
         return f"cannot create a network namespace (needs CAP_NET_ADMIN, e.g. root): {r.stderr.strip()}"
@@ -149,7 +150,7 @@ def netem_unavailable_reason(prefix: str = DEFAULT_PREFIX) -> str | None:
     """None if ``tc qdisc add ... netem`` works (tried on the loopback of a scratch namespace), else why not."""
     if shutil.which("tc") is None:
         return "no `tc` command (iproute2)"
-    probe = f"{prefix}netem"
+    probe = f"{prefix}netem{os.getpid()}"
     r = _run(["ip", "netns", "add", probe])
     if r.returncode != 0:
         return f"cannot create a scratch namespace: {r.stderr.strip()}"
@@ -167,7 +168,7 @@ def leftover_namespaces(prefix: str) -> list[str]:
     """Namespaces with exactly this tool's names for ``prefix`` (fc, mesh, vN, probe, netem)."""
     r = _run(["ip", "netns", "list"])
     names = [line.split()[0] for line in r.stdout.splitlines() if line.strip()]
-    pat = re.compile(re.escape(prefix) + r"(fc|mesh|v\d+|probe|netem)")
+    pat = re.compile(re.escape(prefix) + r"(fc|mesh|v\d+|probe\d*|netem\d*)")
     return [n for n in names if pat.fullmatch(n)]
 
 
