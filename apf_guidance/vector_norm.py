@@ -1,6 +1,6 @@
 """Euclidean norms of the rows of small vectors, the hot path's replacement for ``np.linalg.norm(v, axis=-1)``.
 
-``np.linalg.norm`` along a short last axis is a general reduction: 2-7x slower than three multiplies and two
+``np.linalg.norm`` along a short last axis is a general reduction: 1.4-3.7x slower than three multiplies and two
 adds at the layer's sizes (7 vs 5 us for 100 rows, 52 vs 14 us for 2,000; ``docs/science.md``, "Costs").
 :func:`norm` sums the squares in the same order numpy does for an axis this short (``(x^2 + y^2) + z^2``),
 so it is bit for bit ``np.linalg.norm(v, axis=-1)`` (tests/apf_guidance/test_vector_norm.py). Pure numpy.
