@@ -627,18 +627,17 @@ def main(argv: list[str] | None = None) -> int:
     tried: list[str] = []
     for k, pace in enumerate(paces):
         args.speedup = pace
-        code = _attempt(args, sc, gcs_addrs, plan_network(args, sc)[0] if k else netplan)
-        if len(paces) == 1:
-            return code
+        code = _attempt(args, sc, gcs_addrs, plan_network(args, sc)[0])
         tried.append(f"{pace:g}x " + ("not real time" if code == 3 else f"exit {code}"))
         if code != 3 or k == len(paces) - 1:
-            print(f"spawn_cluster.py: --speedup auto: {'; '.join(tried)}"
-                  + (f"; the result above is the run at {pace:g}x" if code != 3 else "; not real time at any pace"),
-                  flush=True)
-            return code
+            break
         print(f"\nspawn_cluster.py: --speedup auto: the run at {pace:g}x was not real time on this machine "
               f"(its folder and summary above are kept); flying it again at {paces[k + 1]:g}x\n", flush=True)
-    raise AssertionError("unreachable: the last pace returns")
+    if len(paces) > 1:
+        print(f"spawn_cluster.py: --speedup auto: {'; '.join(tried)}"
+              + (f"; the result above is the run at {pace:g}x" if code != 3 else "; not real time at any pace"),
+              flush=True)
+    return code
 
 
 def _attempt(args, sc, gcs_addrs, netplan) -> int:

@@ -126,6 +126,12 @@ def _run(cmd: list[str]) -> subprocess.CompletedProcess:
     return subprocess.run(cmd, capture_output=True, text=True, timeout=30, check=False)
 
 
+def own_prefix(tag: str) -> str:
+    """A namespace prefix no other process uses now (``tag`` + 4 hex digits of the pid + '-', e.g. b1a2f-):
+    two suites or test workers that build networks at the same moment keep apart."""
+    return f"{tag}{os.getpid() & 0xFFFF:04x}-"
+
+
 def netns_unavailable_reason(prefix: str = DEFAULT_PREFIX) -> str | None:
     """None if network namespaces can be made here, else why not (for a test's skip and a clean exit)."""
     if shutil.which("ip") is None:

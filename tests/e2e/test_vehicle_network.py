@@ -100,12 +100,6 @@ class Run:
         return rc
 
 
-def _prefix(test: str) -> str:
-    """Namespace prefix of one test in this process: another suite running the same test at the same time
-    (a second checkout, another xdist worker) gets other namespaces and does not see these."""
-    return f"{test}{os.getpid() & 0xFFFF:04x}-"
-
-
 def _finished(run: Run, prefix: str | None) -> tuple[int, str]:
     """Exit status and output, after checking that no process and no namespace is left behind."""
     rc = run.finish()
@@ -153,7 +147,7 @@ def test_formation_change_in_namespaces_with_loss_jitter_and_a_partition(tmp_pat
     loses 5 % and delays 50 +- 20 ms all along, and vehicle 2 is cut off the mesh for 5 s of vehicle time while the
     block flies: it hears nobody, nobody hears it; it and the neighbours within its reach brake and hold (the
     stale-neighbour rule) and fly on once it is heard. The formation change completes with 0 collisions."""
-    prefix = _prefix("b")
+    prefix = vn.own_prefix("b")
     rc, text = _finished(Run(tmp_path / "run", "--network", "netns", "--netns-prefix", prefix, "--mesh-loss", "0.05",
                              "--mesh-delay-ms", "50", "--mesh-jitter-ms", "20", "--partition", "2@20+5"), prefix)
     if impairment == "userspace-radio":
@@ -177,7 +171,7 @@ def test_formation_change_in_namespaces_with_loss_jitter_and_a_partition(tmp_pat
 
 @needs_netns
 def test_sigint_in_namespaces_stops_everything_and_removes_every_namespace(tmp_path):
-    prefix = _prefix("c")
+    prefix = vn.own_prefix("c")
     run = Run(tmp_path / "run", "--network", "netns", "--netns-prefix", prefix, "--mesh-loss", "0.05")
     run.wait_line("guidance process(es) started")
     assert sorted(vn.leftover_namespaces(prefix)) == sorted(vn.Layout(prefix, tuple(range(1, 7))).namespaces())

@@ -23,7 +23,7 @@ sys.path.insert(0, str(REPO / "tools"))
 import mavlink_router  # noqa: E402
 import vehicle_network as vn  # noqa: E402
 
-PREFIX = f"t{os.getpid() & 0xFFFF:04x}-"      # per process: xdist workers and other suites keep apart
+PREFIX = vn.own_prefix("t")      # per process: xdist workers and other suites keep apart
 NO_NETNS = vn.netns_unavailable_reason(PREFIX) if sys.platform == "linux" else "network namespaces are Linux only"
 needs_netns = pytest.mark.skipif(NO_NETNS is not None, reason=f"no network namespaces here: {NO_NETNS}")
 
